@@ -1,0 +1,311 @@
+"""Desired trajectories: waypoints with durations, interpolated to q_d, q'_d, q''_d at any time.
+
+A trajectory is a list of segments, each a *hold* (rest at a point) or a *move* between two points
+with the quintic rest-to-rest time scaling s(tau) = 10 tau^3 - 15 tau^4 + 6 tau^5 (zero velocity
+and acceleration at both ends; for a straight line this is the minimum-jerk profile).  Moves run
+in joint space, or, for Cartesian files with ``path: line``, along the straight line of point C
+with the joints from the elbow-up inverse kinematics.  A load schedule (when the payload is
+carried, the article's dp = 1) rides along.
+
+File format (YAML, ``format: 1``), see ``config/trajectories/paper.yaml`` and docs/trajectories.md;
+``config.loader.load_trajectory`` reads a file (this module does no I/O).
+:func:`validate` checks every sample against the arm's limits before anything moves.
+"""
+from __future__ import annotations
+
+import bisect
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from config.schema import ConfigError, build, spec
+from controller import kinematics
+from controller.arm import ArmConfig, Geometry, JointLimits
+
+Vec3 = tuple[float, float, float]
+
+
+class TrajectoryLimitError(ValueError):
+    """A trajectory sample breaks a joint limit or comes too near a singular pose.
+
+    Attributes: ``segment`` (label), ``joint`` (1-based, 0 for a pose-wide check), ``time_s``,
+    ``quantity``, ``value`` and ``limit``.
+    """
+
+    def __init__(self, segment: str, joint: int, time_s: float, quantity: str, value: float, limit: str) -> None:
+        self.segment, self.joint, self.time_s = segment, joint, time_s
+        self.quantity, self.value, self.limit = quantity, value, limit
+        who = f"joint {joint}" if joint else "pose"
+        super().__init__(f"segment '{segment}', {who}, t = {time_s:.3f} s: {quantity} = {value:.4g} "
+                         f"breaks the limit {limit}")
+
+
+# --------------------------------------------------------------------------- time scaling
+
+def quintic(tau: float) -> tuple[float, float, float]:
+    """s, ds/dtau, d2s/dtau2 of the rest-to-rest quintic at tau in [0, 1]."""
+    t2 = tau * tau
+    t3 = t2 * tau
+    return (t3 * (10.0 - 15.0 * tau + 6.0 * t2),
+            30.0 * t2 * (1.0 - 2.0 * tau + t2),
+            60.0 * tau * (1.0 - 3.0 * tau + 2.0 * t2))
+
+
+# --------------------------------------------------------------------------- segments
+
+@dataclass(frozen=True)
+class Segment:
+    """One piece of a trajectory between ``t0_s`` and ``t1_s`` (absolute trajectory time).
+
+    ``q0``/``q1`` are the joint end points [rad]; for a Cartesian line ``c0``/``c1`` hold the end
+    points of C [m] and the joints come from the inverse kinematics at each sample.
+    """
+
+    label: str
+    kind: Literal["hold", "move", "line"]
+    t0_s: float
+    t1_s: float
+    q0: tuple[float, float, float]
+    q1: tuple[float, float, float]
+    c0: tuple[float, float, float] | None = None
+    c1: tuple[float, float, float] | None = None
+
+    def sample(self, t: float, geometry: Geometry | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        zero = np.zeros(3)
+        if self.kind == "hold":
+            return np.array(self.q0), zero, zero.copy()
+        dur = self.t1_s - self.t0_s
+        tau = min(1.0, max(0.0, (t - self.t0_s) / dur))
+        s, ds, dds = quintic(tau)
+        if self.kind == "move":
+            dq = np.subtract(self.q1, self.q0)
+            return np.add(self.q0, s * dq), (ds / dur) * dq, (dds / (dur * dur)) * dq
+        assert geometry is not None and self.c0 is not None and self.c1 is not None
+        dc = np.subtract(self.c1, self.c0)
+        x = np.add(self.c0, s * dc)
+        xd = (ds / dur) * dc
+        xdd = (dds / (dur * dur)) * dc
+        q = kinematics.inverse(geometry, x)
+        jac = kinematics.jacobian(geometry, q)
+        qd = np.linalg.solve(jac, xd)
+        # J' q' by a central difference of J along q' (exact to O(delta^2)).
+        delta = 1e-6
+        jdot_qd = (kinematics.jacobian(geometry, q + delta * qd) - kinematics.jacobian(geometry, q - delta * qd)) \
+            @ qd / (2 * delta)
+        qdd = np.linalg.solve(jac, xdd - jdot_qd)
+        return q, qd, qdd
+
+
+@dataclass(frozen=True)
+class LoadInterval:
+    """The payload is carried (plant parameters switch to the load set) for from_s <= t < to_s."""
+
+    from_s: float = spec(ge=0.0, doc="time the load is picked [s]")
+    to_s: float = spec(ge=0.0, doc="time the load is released [s]")
+
+    def __post_init__(self) -> None:
+        if self.to_s <= self.from_s:
+            raise ValueError(f"load interval ends ({self.to_s} s) before it starts ({self.from_s} s)")
+
+
+class Trajectory:
+    """A validated-shape, time-indexed sequence of :class:`Segment` objects with a load schedule."""
+
+    def __init__(self, name: str, segments: Sequence[Segment], load: Sequence[LoadInterval] = (),
+                 geometry: Geometry | None = None) -> None:
+        if not segments:
+            raise ValueError("a trajectory needs at least one segment")
+        self.name = name
+        self.segments = tuple(segments)
+        self.load = tuple(load)
+        self.geometry = geometry or Geometry()
+        self._starts = [s.t0_s for s in self.segments]
+
+    @property
+    def duration_s(self) -> float:
+        return self.segments[-1].t1_s
+
+    @property
+    def start_q(self) -> np.ndarray:
+        return np.array(self.segments[0].q0)
+
+    @property
+    def end_q(self) -> np.ndarray:
+        last = self.segments[-1]
+        return np.array(last.q0 if last.kind == "hold" else last.q1)
+
+    def segment_at(self, t: float) -> Segment:
+        i = bisect.bisect_right(self._starts, t) - 1
+        return self.segments[min(max(i, 0), len(self.segments) - 1)]
+
+    def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """q_d [rad], q'_d [rad/s], q''_d [rad/s^2] at trajectory time t (clamped to [0, duration])."""
+        t = min(max(t, 0.0), self.duration_s)
+        return self.segment_at(t).sample(t, self.geometry)
+
+    def sample_many(self, times_s: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The samples at many times, as three arrays of shape (n, 3)."""
+        rows = [self.sample(float(t)) for t in times_s]
+        return tuple(np.array([r[i] for r in rows]).reshape(-1, 3) for i in range(3))  # type: ignore[return-value]
+
+    def load_active(self, t: float) -> bool:
+        """True while the payload is carried (dp = 1)."""
+        return any(iv.from_s <= t < iv.to_s for iv in self.load)
+
+
+# --------------------------------------------------------------------------- planning helpers
+
+def move_duration_s(q0: Sequence[float], q1: Sequence[float], limits: JointLimits,
+                    speed_fraction: float = 0.5, minimum_s: float = 0.5) -> float:
+    """Shortest quintic duration from q0 to q1 that keeps every joint within ``speed_fraction`` of
+    its velocity and acceleration limits (quintic peaks: 1.875 dq/T and 5.7735 dq/T^2)."""
+    t = minimum_s
+    for j in range(3):
+        dq = abs(q1[j] - q0[j])
+        t = max(t, 1.875 * dq / (speed_fraction * limits.v_max_rad_s[j]),
+                math.sqrt(5.7735 * dq / (speed_fraction * limits.a_max_rad_s2[j])))
+    return t
+
+
+def point_to_point(q0: Sequence[float], q1: Sequence[float], limits: JointLimits, *,
+                   name: str = "move", speed_fraction: float = 0.5, settle_s: float = 0.5) -> Trajectory:
+    """A single joint-space quintic move from q0 to q1 sized by the limits, then a short hold."""
+    q0t = tuple(float(v) for v in q0)
+    q1t = tuple(float(v) for v in q1)
+    dur = move_duration_s(q0t, q1t, limits, speed_fraction)
+    segs = [Segment(f"{name}", "move", 0.0, dur, q0t, q1t)]
+    if settle_s > 0:
+        segs.append(Segment(f"{name} settle", "hold", dur, dur + settle_s, q1t, q1t))
+    return Trajectory(name, segs)
+
+
+# --------------------------------------------------------------------------- files
+
+@dataclass(frozen=True)
+class Step:
+    """One entry of a file's ``cycle``: either ``hold_s`` or ``move_to`` with ``duration_s``."""
+
+    hold_s: float | None = spec(None, gt=0.0, le=3600.0, doc="rest at the current point for this long [s]")
+    move_to: str | None = spec(None, doc="name of the point to move to")
+    duration_s: float | None = spec(None, gt=0.0, le=3600.0, doc="duration of the move [s]")
+
+    def __post_init__(self) -> None:
+        if (self.hold_s is None) == (self.move_to is None):
+            raise ValueError("each step needs exactly one of hold_s or move_to")
+        if self.move_to is not None and self.duration_s is None:
+            raise ValueError(f"move_to {self.move_to!r} needs duration_s")
+        if self.hold_s is not None and self.duration_s is not None:
+            raise ValueError("a hold takes hold_s, not duration_s")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrajectoryFile:
+    """The schema of a trajectory YAML file."""
+
+    format: Literal[1] = 1
+    name: str = spec(doc="short name, used in run directories and reports")
+    description: str = ""
+    space: Literal["joint", "cartesian"] = spec("joint", doc="points in joint angles [rad] or point C [m]")
+    path: Literal["joint", "line"] = spec("joint", doc="interpolate in joint space, or a straight line of C (cartesian only)")
+    points: dict[str, Vec3] = spec(doc="named waypoints")
+    start: str = spec(doc="the point the trajectory starts at")
+    cycle: tuple[Step, ...] = spec(doc="the steps of one cycle")
+    repeat: int = spec(1, ge=1, le=1000, doc="how many times the cycle runs")
+    load: tuple[LoadInterval, ...] = spec((), doc="intervals during which the payload is carried")
+
+
+def from_mapping(data: object, *, source: str = "<trajectory>", geometry: Geometry | None = None) -> Trajectory:
+    """Build a :class:`Trajectory` from a parsed YAML mapping.
+
+    Raises:
+        ConfigError: a schema error, an unknown point name, an unreachable Cartesian point, a
+            ``path: line`` in joint space, or a load interval beyond the end.
+    """
+    spec_ = build(TrajectoryFile, data, source=source)
+    geometry = geometry or Geometry()
+    if spec_.space == "joint" and spec_.path == "line":
+        raise ConfigError(source, "path", "line", "'line' needs space: cartesian")
+    joints: dict[str, tuple[float, float, float]] = {}
+    for pname, pt in spec_.points.items():
+        if spec_.space == "joint":
+            joints[pname] = pt
+        else:
+            try:
+                joints[pname] = tuple(float(v) for v in kinematics.inverse(geometry, pt))  # type: ignore[assignment]
+            except kinematics.UnreachableError as exc:
+                raise ConfigError(source, f"points.{pname}", list(pt), str(exc)) from exc
+    if spec_.start not in joints:
+        raise ConfigError(source, "start", spec_.start, f"one of the points: {', '.join(sorted(joints))}")
+    segments: list[Segment] = []
+    t = 0.0
+    here = spec_.start
+    for cycle_no in range(1, spec_.repeat + 1):
+        for i, step in enumerate(spec_.cycle):
+            if step.hold_s is not None:
+                label = f"cycle {cycle_no} step {i + 1} hold at {here}"
+                segments.append(Segment(label, "hold", t, t + step.hold_s, joints[here], joints[here]))
+                t += step.hold_s
+                continue
+            target = step.move_to
+            if target not in joints:
+                raise ConfigError(source, f"cycle[{i}].move_to", target,
+                                  f"one of the points: {', '.join(sorted(joints))}")
+            assert step.duration_s is not None
+            label = f"cycle {cycle_no} step {i + 1} move {here}->{target}"
+            if spec_.path == "line":
+                segments.append(Segment(label, "line", t, t + step.duration_s, joints[here], joints[target],
+                                        spec_.points[here], spec_.points[target]))
+            else:
+                segments.append(Segment(label, "move", t, t + step.duration_s, joints[here], joints[target]))
+            t += step.duration_s
+            here = target
+    for k, iv in enumerate(spec_.load):
+        if iv.to_s > t + 1e-9:
+            raise ConfigError(source, f"load[{k}].to_s", iv.to_s, f"<= the trajectory's duration {t:.3f} s")
+    return Trajectory(spec_.name, segments, spec_.load, geometry)
+
+
+# --------------------------------------------------------------------------- validation
+
+def validate(traj: Trajectory, arm: ArmConfig, dt_s: float = 0.01) -> None:
+    """Check every sample (every ``dt_s`` and every segment end) against the arm's limits.
+
+    Raises:
+        TrajectoryLimitError: naming the segment, the joint, the time and the limit broken.
+    """
+    lim = arm.limits
+    for seg in traj.segments:
+        n = max(1, int(math.ceil((seg.t1_s - seg.t0_s) / dt_s)))
+        for t in np.linspace(seg.t0_s, seg.t1_s, n + 1):
+            try:
+                q, qd, qdd = seg.sample(float(t), traj.geometry)
+            except (kinematics.UnreachableError, np.linalg.LinAlgError) as exc:
+                raise TrajectoryLimitError(seg.label, 0, float(t), "reachability", float("nan"), str(exc)) from exc
+            _check_sample(seg.label, float(t), q, qd, qdd, lim, traj.geometry)
+
+
+def _check_sample(label: str, t: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                  lim: JointLimits, geometry: Geometry) -> None:
+    for j in range(3):
+        if not (lim.q_min_rad[j] <= q[j] <= lim.q_max_rad[j]):
+            raise TrajectoryLimitError(label, j + 1, t, "q [rad]", float(q[j]),
+                                       f"[{lim.q_min_rad[j]:.4g}, {lim.q_max_rad[j]:.4g}] rad")
+        if abs(qd[j]) > lim.v_max_rad_s[j]:
+            raise TrajectoryLimitError(label, j + 1, t, "|q'| [rad/s]", float(abs(qd[j])),
+                                       f"{lim.v_max_rad_s[j]:.4g} rad/s")
+        if abs(qdd[j]) > lim.a_max_rad_s2[j]:
+            raise TrajectoryLimitError(label, j + 1, t, "|q''| [rad/s^2]", float(abs(qdd[j])),
+                                       f"{lim.a_max_rad_s2[j]:.4g} rad/s^2")
+    margin = float(kinematics.singularity_margin(geometry, q))
+    if margin < lim.singular_margin_rad:
+        raise TrajectoryLimitError(label, 0, t, "singularity margin", margin,
+                                   f">= {lim.singular_margin_rad:.4g} (elbow or base-axis singularity)")
+
+
+__all__ = [
+    "Segment", "LoadInterval", "Trajectory", "TrajectoryFile", "Step", "TrajectoryLimitError",
+    "quintic", "move_duration_s", "point_to_point", "from_mapping", "validate",
+]

@@ -1,0 +1,194 @@
+"""The driver contract: the only way the daemon reads encoders and writes drive commands.
+
+Shape after python-can's ``BusABC`` and ros2_control's ``SystemInterface``: a tiny surface,
+SI units at the boundary, typed errors rooted in built-ins.
+
+Per control cycle the daemon calls :meth:`Driver.read` at the start and :meth:`Driver.write` at
+the end.  ``read`` returns angles in rad (counts / counts_per_rad * direction, relative to the
+encoder zero); ``write`` takes the controller's normalised command u [-] per joint, which the
+driver converts with its configured gain and saturation (duty per mille, millivolts, ...).
+
+Errors:
+    TimeoutError  a device did not answer in time (after the driver's configured retries);
+    OSError       any other I/O failure (pyserial's SerialException and python-can's
+                  CanOperationError are wrapped or already subclass it);
+    ValueError    a bad or unknown driver option, naming the option (``config.ConfigError``).
+"""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Any, ClassVar
+
+from controller.arm import ArmConfig
+
+Vec3 = tuple[float, float, float]
+
+#: Names of latched device faults that a :class:`Feedback` may carry.
+DEVICE_FAULTS = frozenset({"estop", "watchdog", "amplifier", "overcurrent", "encoder", "heartbeat"})
+
+
+class DriverTimeout(TimeoutError):
+    """The device did not answer within the deadline ``consecutive`` times in a row."""
+
+
+class DriverIOError(OSError):
+    """The device link failed (port gone, bus down, protocol violation that cannot be resynced)."""
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """One sample of the device, in SI units.
+
+    Attributes:
+        q_rad: joint angles [rad] relative to the encoder zero (the daemon adds the homing offset).
+        counts: the raw encoder counts behind ``q_rad``.
+        qd_rad_s: joint velocities [rad/s] when the device measures them exactly (an ideal
+            simulated sensor); ``None`` means the daemon must estimate them from ``q_rad``.
+        home_switch: home microswitch closed, per joint.
+        estop_input: the EMERGENCY button chain is open (pressed) right now.
+        enabled: axis power as the device reports it, per joint.
+        faults: latched device faults, a subset of :data:`DEVICE_FAULTS`.
+        device_time_s: the device's own clock [s] (may wrap; differences are meaningful).
+        output: the command the device is applying, in the u scale [-].
+        referenced: the encoders are absolute (angles are already in the paper's frame), so no
+            homing is needed.  Only a simulated plant can say this.
+    """
+
+    q_rad: Vec3
+    counts: tuple[int, int, int]
+    home_switch: tuple[bool, bool, bool]
+    estop_input: bool
+    enabled: tuple[bool, bool, bool]
+    faults: frozenset[str]
+    device_time_s: float
+    output: Vec3 = (0.0, 0.0, 0.0)
+    qd_rad_s: Vec3 | None = None
+    referenced: bool = False
+
+
+@dataclass(frozen=True)
+class Command:
+    """What the device should do until the next cycle.
+
+    ``u`` is the normalised drive command per joint [-]; the driver clamps it to ``u_limit`` and
+    applies 0 to any axis that is not enabled.  ``enable`` powers all three axes (False powers
+    them off).  ``estop`` asks the device to latch its emergency stop (outputs to zero at once).
+    """
+
+    u: Vec3 = (0.0, 0.0, 0.0)
+    enable: bool = False
+    estop: bool = False
+
+
+#: A command that powers everything off.
+SAFE_COMMAND = Command()
+
+
+@dataclass
+class DriverStats:
+    """Counters a driver keeps for status and benchmarks."""
+
+    cycles: int = 0
+    timeouts: int = 0
+    dropped_frames: int = 0
+    retries: int = 0
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+class Driver(ABC):
+    """Base class of the three drivers.
+
+    Construction validates options but touches no hardware; :meth:`open` connects (and imports
+    the driver's library).  :meth:`close` is idempotent and always leaves the outputs at zero
+    when the link still works.  Instances are context managers (open on enter, close on exit).
+
+    Args:
+        arm: the arm's static description (counts per rad, directions, switch angles).
+        options: the driver's own options (unknown keys are a ``ValueError`` naming them).
+        clock: seconds, monotonic; the daemon passes its (real or simulated) clock so that a
+            simulated plant advances with the loop's time.  Defaults to ``time.monotonic``.
+    """
+
+    #: The registry name: "loopback", "scorbot-serial" or "daq-can".
+    name: ClassVar[str] = ""
+
+    def __init__(self, arm: ArmConfig, options: Mapping[str, Any] | None = None,
+                 clock: Callable[[], float] | None = None) -> None:
+        import time
+
+        self.arm = arm
+        self.clock = clock or time.monotonic
+        self.stats = DriverStats()
+        self._open = False
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    @property
+    def is_open(self) -> bool:
+        return self._open
+
+    @abstractmethod
+    def open(self) -> None:
+        """Connect to the device, check its protocol version, power everything off.
+
+        Raises:
+            OSError: the device cannot be reached or answers with the wrong protocol.
+            TimeoutError: the device does not answer.
+        """
+
+    @abstractmethod
+    def close(self) -> None:
+        """Power off (best effort) and release the link.  Safe to call twice."""
+
+    # -- the cycle ------------------------------------------------------------------------------
+    @abstractmethod
+    def read(self) -> Feedback:
+        """Sample the device (start of a cycle).  Raises TimeoutError or OSError."""
+
+    @abstractmethod
+    def write(self, command: Command) -> None:
+        """Apply a command (end of a cycle).  Raises TimeoutError or OSError."""
+
+    # -- explicit device operations -------------------------------------------------------------
+    @abstractmethod
+    def clear_faults(self) -> None:
+        """Ask the device to clear its latched faults (enables nothing; a cause still present stays)."""
+
+    @abstractmethod
+    def zero_encoders(self, joints: Sequence[int]) -> None:
+        """Make the present position of the given joints (1-based) read as 0 counts."""
+
+    @property
+    def u_limit(self) -> Vec3:
+        """The largest |u| per joint this driver will pass on (the limit chain's saturation)."""
+        return self.arm.limits.u_max
+
+    # -- context manager ----------------------------------------------------------------------
+    def __enter__(self) -> "Driver":
+        self.open()
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # -- helpers shared by the drivers --------------------------------------------------------
+    def counts_to_rad(self, counts: Sequence[int]) -> Vec3:
+        enc = self.arm.encoders
+        return tuple(counts[j] * enc.direction[j] / enc.counts_per_rad[j] for j in range(3))  # type: ignore[return-value]
+
+    def rad_to_counts(self, q_rad: Sequence[float]) -> tuple[int, int, int]:
+        enc = self.arm.encoders
+        return tuple(int(round(q_rad[j] * enc.counts_per_rad[j] * enc.direction[j])) for j in range(3))  # type: ignore[return-value]
+
+    def clamp_u(self, u: Sequence[float]) -> Vec3:
+        """Saturate u to ``u_limit``; a non-finite entry becomes 0 (never full output)."""
+        lim = self.u_limit
+        out = []
+        for j in range(3):
+            v = float(u[j])
+            out.append(max(-lim[j], min(lim[j], v)) if math.isfinite(v) else 0.0)
+        return tuple(out)  # type: ignore[return-value]
