@@ -109,3 +109,9 @@ class TrackingController(ABC):
     def weights(self) -> dict[str, np.ndarray]:
         """A copy of the adaptive weights by name (empty for a fixed-gain controller)."""
         return {}
+
+    def weight_trace(self) -> np.ndarray:
+        """The weights a report plots over time (the article's Fig. 11), as a flat float vector of
+        fixed length for the controller's lifetime: DHP's 24 actor then 24 critic output weights,
+        the MNN's output-layer weights, nothing for PD.  The telemetry records it every cycle."""
+        return np.zeros(0)
