@@ -1,0 +1,136 @@
+"""The PD-only baseline (paper-model.md 4.2) and the tracking errors and PD base shared by all three
+controllers.
+
+    e  = q - q_d,   e2 = q' - q'_d,   s = e2 + Lambda e                          [rad, rad/s]
+    u  = -(1/h) M^(q) [ K_D s - Y_D ],   Y_D = h (q''_d - Lambda e2)              [-]
+
+In the u scale (controller/base.py): U_PD = -(1/h) M^ K_D s and U_D = +(1/h) M^ Y_D = M^ (q''_d - Lambda e2).
+M^ is the controller's model of the plant (``PlantParams``: nominal, or deliberately wrong).
+
+The article uses "the same set of parameters" K_D, Lambda for the PD, MNN and DHP systems, so they
+live in one :class:`TrackingGains` that every controller config holds as ``gains``.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from config.schema import spec
+from controller import plant_model
+from controller.base import ControlOutput, ControllerDiverged, Reference, TrackingController
+from controller.plant_model import PlantParams
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class TrackingGains:
+    """K_D and Lambda of the control law (19)-(20), shared by PD, MNN and DHP."""
+
+    lambda_: Vec3 = spec((1.0, 1.0, 1.0), gt=0.0, le=100.0,
+                         doc="[CALIBRATED] diagonal of Lambda in s = e2 + Lambda e [1/s]")
+    k_d: Vec3 = spec((1.2, 1.2, 1.2), gt=0.0, lt=2.0,
+                     doc="[CALIBRATED] diagonal of K_D in u_PD = K_D s (form 19); the closed loop "
+                         "s(k+1) = (I - K_D) s(k) + ... is stable for 0 < K_D < 2")
+
+
+@dataclass(frozen=True)
+class PDConfig:
+    """The PD-only controller: just the shared gains."""
+
+    gains: TrackingGains = field(default_factory=TrackingGains, metadata={"doc": "K_D and Lambda"})
+
+
+@dataclass(frozen=True)
+class TrackingErrors:
+    """e [rad], e2 [rad/s], s [rad/s] as float tuples (hot path) for one step."""
+
+    e: Vec3
+    e2: Vec3
+    s: Vec3
+
+
+def check_step_inputs(q: Sequence[float], qd: Sequence[float], ref: Reference, h: float) -> None:
+    """Reject a step whose inputs cannot give a trustworthy command.
+
+    Raises:
+        ValueError: h is not a positive finite number of seconds.
+        ControllerDiverged: a measured or reference value is not finite (a sensor or a trajectory
+            gone wrong; the daemon stops, as for any divergence).
+    """
+    if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
+        raise ValueError(f"the sample time h must be a positive number of seconds, got {h!r}")
+    for label, vec in (("q", q), ("q'", qd), ("q_d", ref.q), ("q'_d", ref.qd), ("q''_d", ref.qdd)):
+        for j in range(3):
+            if not math.isfinite(vec[j]):
+                raise ControllerDiverged(f"input {label} joint {j + 1}", float(vec[j]))
+
+
+def tracking_errors(gains: TrackingGains, q: Sequence[float], qd: Sequence[float], ref: Reference) -> TrackingErrors:
+    """e = q - q_d, e2 = q' - q'_d, s = e2 + Lambda e (paper-model.md 2.3)."""
+    lam = gains.lambda_
+    e = (float(q[0] - ref.q[0]), float(q[1] - ref.q[1]), float(q[2] - ref.q[2]))
+    e2 = (float(qd[0] - ref.qd[0]), float(qd[1] - ref.qd[1]), float(qd[2] - ref.qd[2]))
+    s = (e2[0] + lam[0] * e[0], e2[1] + lam[1] * e[1], e2[2] + lam[2] * e[2])
+    return TrackingErrors(e, e2, s)
+
+
+def additional_signal(gains: TrackingGains, err: TrackingErrors, ref: Reference, h: float) -> Vec3:
+    """Y_D = h (q''_d - Lambda e2), the "additional control signal from the discretisation" (20)."""
+    lam = gains.lambda_
+    return (h * (float(ref.qdd[0]) - lam[0] * err.e2[0]),
+            h * (float(ref.qdd[1]) - lam[1] * err.e2[1]),
+            h * (float(ref.qdd[2]) - lam[2] * err.e2[2]))
+
+
+def to_u_scale(model: PlantParams, q: Sequence[float], v: Sequence[float], h: float) -> Vec3:
+    """-(1/h) M^(q) v: a term of the bracket of (19) in the u scale."""
+    m = plant_model.mass_times(model, q, v)
+    k = -1.0 / h
+    return (k * m[0], k * m[1], k * m[2])
+
+
+def require_finite(quantity: str, values: Sequence[float]) -> None:
+    """Raises ControllerDiverged naming ``quantity`` and the joint if any value is not finite."""
+    for j, v in enumerate(values):
+        if not math.isfinite(v):
+            raise ControllerDiverged(f"{quantity} joint {j + 1}", float(v))
+
+
+def vec(values: Sequence[float]) -> np.ndarray:
+    """A fresh float array of a 3-tuple (ControlOutput fields)."""
+    return np.array(values, dtype=float)
+
+
+def zeros3() -> np.ndarray:
+    return np.zeros(3)
+
+
+class PDController(TrackingController):
+    """u = -(1/h) M^ [K_D s - Y_D] (paper-model.md 4.2): the DHP law (19) with u_A = u_S = 0."""
+
+    name = "pd"
+    n_networks = 0
+
+    def __init__(self, config: PDConfig, model: PlantParams) -> None:
+        self.config = config
+        self.model = model
+
+    def reset(self) -> None:
+        """Nothing is learned; nothing to forget."""
+
+    def step(self, q: np.ndarray, qd: np.ndarray, ref: Reference, h: float) -> ControlOutput:
+        check_step_inputs(q, qd, ref, h)
+        gains = self.config.gains
+        err = tracking_errors(gains, q, qd, ref)
+        kd = gains.k_d
+        u_pd = to_u_scale(self.model, q, (kd[0] * err.s[0], kd[1] * err.s[1], kd[2] * err.s[2]), h)
+        y_d = additional_signal(gains, err, ref, h)
+        u_d = to_u_scale(self.model, q, (-y_d[0], -y_d[1], -y_d[2]), h)
+        u = (u_pd[0] + u_d[0], u_pd[1] + u_d[1], u_pd[2] + u_d[2])
+        require_finite("u", u)
+        return ControlOutput(u=vec(u), U_A=zeros3(), U_PD=vec(u_pd), U_S=zeros3(), U_D=vec(u_d),
+                             e=vec(err.e), e2=vec(err.e2), s=vec(err.s))
