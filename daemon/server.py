@@ -1,0 +1,353 @@
+"""The operator socket: a Unix stream server speaking :mod:`daemon.protocol`.
+
+One acceptor thread, one thread per client up to ``max_clients`` (more are answered "refused" and
+closed).  Each client thread reads lines, checks them with :func:`protocol.decode_request` and
+hands them to :class:`CommandHandler`, which talks to the control loop only through
+``submit()`` (motion and state commands) and ``status()`` (a snapshot published each cycle).
+Nothing here can block the loop: the loop never waits on a client, and an oversized, malformed
+or silent client gets an error reply or a closed connection.  The peer uid (``SO_PEERCRED``) of
+every command that changes the arm's state is logged.
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import grp
+import os
+import selectors
+import socket
+import stat
+import struct
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import structlog
+
+from config.schema import ConfigError
+from controller.arm import ArmConfig
+from controller.trajectory import TrajectoryLimitError
+from daemon import protocol
+from daemon.operator import OperatorReply, OperatorRequest
+from daemon.protocol import Reply, Request
+
+log = structlog.get_logger("scorbotd.server")
+
+
+@dataclass(frozen=True)
+class Peer:
+    """The connected process as the kernel reports it (SO_PEERCRED)."""
+
+    pid: int
+    uid: int
+    gid: int
+
+
+class LoopPort(Protocol):
+    """What the server needs of the control loop (daemon.loop.ControlLoop, or a test fake)."""
+
+    def submit(self, request: OperatorRequest) -> concurrent.futures.Future[OperatorReply]: ...
+
+    def status(self) -> Any: ...
+
+
+def peer_credentials(sock: socket.socket) -> Peer:
+    """The peer's pid, uid and gid; -1 each if the kernel does not say."""
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
+        return Peer(*struct.unpack("3i", raw))
+    except OSError:
+        return Peer(-1, -1, -1)
+
+
+# --------------------------------------------------------------------------- commands
+
+class CommandHandler:
+    """Serves one decoded request: status and runs directly, the rest through the loop.
+
+    ``run`` parses and validates the trajectory here, in the client's thread, so the loop only
+    swaps references.  A command the loop does not take within ``reply_timeout_s`` gets an
+    ``internal`` reply (the loop is stuck or gone); the daemon keeps serving.
+    """
+
+    def __init__(self, loop: LoopPort, *, arm: ArmConfig, run_root: Path | None,
+                 reply_timeout_s: float = 5.0) -> None:
+        self.loop, self.arm, self.run_root, self.reply_timeout_s = loop, arm, run_root, reply_timeout_s
+        self._status_cache: tuple[Any, dict[str, Any]] | None = None
+
+    def __call__(self, request: Request, peer: Peer) -> Reply:
+        if request.cmd == "ping":
+            return Reply(True, protocol.OK, "pong", {"pid": os.getpid()}, request.id)
+        if request.cmd == "status":
+            return Reply(True, protocol.OK, "", self._status_dict(), request.id)
+        if request.cmd == "runs":
+            return Reply(True, protocol.OK, "", {"runs": self._runs(request.args.get("limit", 50))}, request.id)
+        if request.cmd == "run":
+            return self._run(request, peer)
+        return self._submit(OperatorRequest(request.cmd, peer_uid=peer.uid, source="socket"), request, peer)
+
+    def _status_dict(self) -> dict[str, Any]:
+        # Polling faster than the loop publishes re-serves the same dict instead of rebuilding it.
+        snap = self.loop.status()
+        cached = self._status_cache
+        if cached is None or cached[0] is not snap:
+            cached = (snap, protocol.plain_json(snap.to_dict()))
+            self._status_cache = cached
+        return cached[1]
+
+    def _runs(self, limit: int) -> list[dict[str, Any]]:
+        if self.run_root is None:
+            return []
+        from daemon.telemetry import list_runs
+
+        return [_run_entry(r) for r in list_runs(self.run_root)][-limit:]
+
+    def _run(self, request: Request, peer: Peer) -> Reply:
+        from config.loader import load_trajectory, trajectory_from_mapping
+
+        spec_ = request.args["trajectory"]
+        try:
+            if isinstance(spec_, str):
+                traj = load_trajectory(spec_, arm=self.arm)
+            else:
+                traj = trajectory_from_mapping(spec_, source="run request", arm=self.arm)
+        except TrajectoryLimitError as exc:
+            return Reply.error(protocol.REFUSED, f"the trajectory breaks the arm's limits: {exc}; "
+                               "edit the trajectory file and try again", request.id)
+        except (ConfigError, ValueError) as exc:
+            return Reply.error(protocol.BAD_REQUEST, f"bad trajectory: {exc}", request.id)
+        controller = request.args.get("controller") or "dhp"
+        op = OperatorRequest("run", trajectory=traj, controller=controller, peer_uid=peer.uid, source="socket")
+        return self._submit(op, request, peer)
+
+    def _submit(self, op: OperatorRequest, request: Request, peer: Peer) -> Reply:
+        event = "motion_command" if request.cmd in protocol.MOTION_COMMANDS else "operator_command"
+        log.info(event, cmd=request.cmd, peer_uid=peer.uid, peer_pid=peer.pid,
+                 trajectory=op.trajectory.name if op.trajectory else None, controller=op.controller)
+        try:
+            answer = self.loop.submit(op).result(timeout=self.reply_timeout_s)
+        except concurrent.futures.TimeoutError:
+            return Reply.error(protocol.INTERNAL, f"the control loop did not take '{request.cmd}' within "
+                               f"{self.reply_timeout_s:g} s; check the daemon's log", request.id)
+        if not answer.ok:
+            log.info("command_refused", cmd=request.cmd, peer_uid=peer.uid, code=answer.code, reason=answer.message)
+        return Reply(answer.ok, answer.code, answer.message, dict(answer.data), request.id)
+
+
+def _run_entry(entry: Any) -> dict[str, Any]:
+    if isinstance(entry, (str, Path)):
+        return {"run_dir": str(entry), "name": Path(entry).name}
+    if hasattr(entry, "to_dict"):
+        return protocol.plain_json(entry.to_dict())
+    if hasattr(entry, "__dataclass_fields__"):
+        return protocol.plain_json({k: getattr(entry, k) for k in entry.__dataclass_fields__})
+    return protocol.plain_json(entry)
+
+
+# --------------------------------------------------------------------------- the socket
+
+Handler = Callable[[Request, Peer], Reply]
+
+
+class OperatorServer:
+    """Listens on ``path``; call :meth:`start` once and :meth:`close` once (idempotent).
+
+    Raises (from :meth:`start`):
+        OSError: the path is taken by a live server or by something that is not a socket, or the
+            folder cannot be created.
+    """
+
+    def __init__(self, path: str | Path, handler: Handler, *, mode: int = 0o660, group: str | None = None,
+                 max_clients: int = 16, idle_timeout_s: float = 300.0,
+                 max_line_bytes: int = protocol.MAX_LINE_BYTES) -> None:
+        self.path = Path(path)
+        self.handler, self.mode, self.group = handler, mode, group
+        self.max_clients, self.idle_timeout_s, self.max_line_bytes = max_clients, idle_timeout_s, max_line_bytes
+        self._listener: socket.socket | None = None
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._clients: set[socket.socket] = set()
+        self._lock = threading.Lock()
+        self.served = 0            # requests answered (for statistics)
+
+    # ---- lifecycle
+
+    def start(self) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._remove_stale()
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            sock.bind(str(self.path))
+            os.chmod(self.path, self.mode)
+            self._set_group()
+            sock.listen(64)
+        except OSError:
+            sock.close()
+            raise
+        self._listener = sock
+        self._thread = threading.Thread(target=self._accept_loop, name="scorbotd-socket", daemon=True)
+        self._thread.start()
+        log.info("socket_listening", path=str(self.path), mode=oct(self.mode), group=self.group)
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        if self._listener is not None:
+            self._listener.close()
+            self._listener = None
+            try:
+                self.path.unlink()
+            except FileNotFoundError:
+                pass
+        with self._lock:
+            clients = list(self._clients)
+        for c in clients:
+            _shutdown(c)
+
+    def __enter__(self) -> "OperatorServer":
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def client_count(self) -> int:
+        with self._lock:
+            return len(self._clients)
+
+    def _remove_stale(self) -> None:
+        try:
+            st = os.lstat(self.path)
+        except FileNotFoundError:
+            return
+        if not stat.S_ISSOCK(st.st_mode):
+            raise OSError(f"{self.path} exists and is not a socket; remove it or choose another --socket")
+        probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            probe.settimeout(0.5)
+            probe.connect(str(self.path))
+        except OSError:
+            self.path.unlink()              # nobody listens: a socket left by a crashed daemon
+            return
+        finally:
+            probe.close()
+        raise OSError(f"another daemon is listening on {self.path}; stop it first or choose another --socket")
+
+    def _set_group(self) -> None:
+        if not self.group:
+            return
+        try:
+            gid = grp.getgrnam(self.group).gr_gid
+        except KeyError:
+            log.warning("socket_group_missing", group=self.group, path=str(self.path),
+                        hint="create the group (see docs/operations.md) or set service.socket_group")
+            return
+        try:
+            os.chown(self.path, -1, gid)
+        except PermissionError:
+            log.warning("socket_group_not_set", group=self.group, path=str(self.path),
+                        hint="the daemon's user must be a member of the group")
+
+    # ---- accepting
+
+    def _accept_loop(self) -> None:
+        assert self._listener is not None
+        self._listener.setblocking(False)
+        with selectors.DefaultSelector() as sel:
+            sel.register(self._listener, selectors.EVENT_READ)
+            while not self._stop.is_set():
+                if not sel.select(timeout=0.2):
+                    continue
+                try:
+                    conn, _ = self._listener.accept()
+                except (BlockingIOError, InterruptedError):
+                    continue
+                except OSError as exc:
+                    log.error("socket_accept_failed", error=str(exc))
+                    continue
+                self._admit(conn)
+
+    def _admit(self, conn: socket.socket) -> None:
+        conn.setblocking(True)
+        with self._lock:
+            full = len(self._clients) >= self.max_clients
+            if not full:
+                self._clients.add(conn)
+        if full:
+            reply = Reply.error(protocol.REFUSED, f"too many clients ({self.max_clients}); try again later")
+            try:
+                conn.settimeout(0.5)
+                conn.sendall(protocol.encode_reply(reply))
+            except OSError:
+                pass
+            _shutdown(conn)
+            return
+        threading.Thread(target=self._serve, args=(conn,), name="scorbotd-client", daemon=True).start()
+
+    # ---- one client
+
+    def _serve(self, conn: socket.socket) -> None:
+        peer = peer_credentials(conn)
+        conn.settimeout(self.idle_timeout_s)
+        buf = bytearray()
+        try:
+            while not self._stop.is_set():
+                chunk = conn.recv(65536)
+                if not chunk:
+                    return
+                buf += chunk
+                if not self._drain_lines(conn, buf, peer):
+                    return
+        except (OSError, TimeoutError):
+            return
+        finally:
+            with self._lock:
+                self._clients.discard(conn)
+            _shutdown(conn)
+
+    def _drain_lines(self, conn: socket.socket, buf: bytearray, peer: Peer) -> bool:
+        """Answer every complete line in ``buf``; False when the connection must close."""
+        while True:
+            nl = buf.find(b"\n")
+            if nl < 0:
+                if len(buf) > self.max_line_bytes:
+                    self._send(conn, Reply.error(protocol.TOO_LARGE, f"a request line is limited to "
+                                                 f"{self.max_line_bytes} bytes; closing the connection"))
+                    return False
+                return True
+            line = bytes(buf[:nl])
+            del buf[:nl + 1]
+            if len(line) + 1 > self.max_line_bytes:
+                self._send(conn, Reply.error(protocol.TOO_LARGE, f"a request line is limited to "
+                                             f"{self.max_line_bytes} bytes"))
+                continue
+            if line.strip():
+                self._send(conn, self._answer(line, peer))
+
+    def _answer(self, line: bytes, peer: Peer) -> Reply:
+        try:
+            request = protocol.decode_request(line)
+        except protocol.ProtocolError as exc:
+            return Reply.error(exc.code, exc.message, exc.request_id)
+        try:
+            return self.handler(request, peer)
+        except Exception as exc:  # noqa: BLE001 - one bad request must never take the server down
+            log.exception("command_failed", cmd=request.cmd, peer_uid=peer.uid)
+            return Reply.error(protocol.INTERNAL, f"{request.cmd} failed in the daemon: "
+                               f"{type(exc).__name__}: {exc}", request.id)
+
+    def _send(self, conn: socket.socket, reply: Reply) -> None:
+        conn.sendall(protocol.encode_reply(reply))
+        self.served += 1
+
+
+def _shutdown(conn: socket.socket) -> None:
+    try:
+        conn.shutdown(socket.SHUT_RDWR)
+    except OSError:
+        pass
+    conn.close()

@@ -1,0 +1,209 @@
+"""The socket server against a fake loop: commands, refusals, limits, many clients, fuzzing."""
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import os
+import socket
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from controller.arm import ArmConfig
+from daemon import protocol
+from daemon.operator import OperatorReply, OperatorRequest
+from daemon.server import CommandHandler, OperatorServer
+
+
+@dataclass
+class FakeSnapshot:
+    cycle: int
+
+    def to_dict(self) -> dict:
+        return {"state": "DISABLED", "cycle": self.cycle, "q": [0.0, float("nan"), 0.0]}
+
+
+@dataclass
+class FakeLoop:
+    """submit() answers at once like a loop that refuses everything but start; status() counts calls."""
+
+    requests: list[OperatorRequest] = field(default_factory=list)
+    answer: bool = True
+    polls: int = 0
+
+    def submit(self, request: OperatorRequest) -> concurrent.futures.Future[OperatorReply]:
+        self.requests.append(request)
+        fut: concurrent.futures.Future[OperatorReply] = concurrent.futures.Future()
+        if self.answer:
+            if request.kind == "start":
+                fut.set_result(OperatorReply.success("enabled"))
+            else:
+                fut.set_result(OperatorReply.refused(f"{request.kind} needs ENABLED: run scorbotctl start"))
+        return fut
+
+    def status(self) -> FakeSnapshot:
+        self.polls += 1
+        return FakeSnapshot(self.polls)
+
+
+@pytest.fixture
+def served(tmp_path: Path):
+    loop = FakeLoop()
+    handler = CommandHandler(loop, arm=ArmConfig(), run_root=None, reply_timeout_s=0.3)
+    server = OperatorServer(tmp_path / "s" / "d.sock", handler, max_clients=4, idle_timeout_s=5.0,
+                            max_line_bytes=4096)
+    server.start()
+    yield server, loop
+    server.close()
+
+
+def connect(server: OperatorServer) -> socket.socket:
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.settimeout(5.0)
+    s.connect(str(server.path))
+    return s
+
+
+def ask(sock: socket.socket, line: bytes) -> dict:
+    sock.sendall(line)
+    buf = b""
+    while not buf.endswith(b"\n"):
+        chunk = sock.recv(65536)
+        if not chunk:
+            raise ConnectionError("closed")
+        buf += chunk
+    return json.loads(buf)
+
+
+def test_socket_mode_and_status_reply(served) -> None:
+    server, _ = served
+    assert os.stat(server.path).st_mode & 0o777 == 0o660
+    with connect(server) as s:
+        reply = ask(s, protocol.encode_request("status", request_id=1))
+        assert reply["ok"] and reply["id"] == 1 and reply["data"]["state"] == "DISABLED"
+        assert reply["data"]["q"][1] is None
+        assert ask(s, protocol.encode_request("ping", request_id=2))["message"] == "pong"
+
+
+def test_commands_reach_the_loop_with_the_peer_uid(served) -> None:
+    server, loop = served
+    with connect(server) as s:
+        assert ask(s, protocol.encode_request("start"))["ok"]
+        refused = ask(s, protocol.encode_request("home", request_id="h"))
+    assert refused == {"v": 1, "id": "h", "ok": False, "code": "refused",
+                       "message": "home needs ENABLED: run scorbotctl start", "data": {}}
+    assert [r.kind for r in loop.requests] == ["start", "home"]
+    assert all(r.peer_uid == os.getuid() and r.source == "socket" for r in loop.requests)
+
+
+def test_run_validates_the_trajectory_before_submitting(served) -> None:
+    server, loop = served
+    bad_limits = {"name": "far", "points": {"A": [0.0, 0.4, -0.9], "B": [3.0, 0.4, -0.9]},
+                  "start": "A", "cycle": [{"move_to": "B", "duration_s": 10.0}]}
+    with connect(server) as s:
+        r1 = ask(s, protocol.encode_request("run", {"trajectory": bad_limits}))
+        r2 = ask(s, protocol.encode_request("run", {"trajectory": {"name": "x", "pionts": {}}}))
+        r3 = ask(s, protocol.encode_request("run", {"trajectory": "no-such-trajectory"}))
+        r4 = ask(s, protocol.encode_request("run", {"trajectory": "paper", "controller": "pd"}))
+    assert r1["code"] == "refused" and "joint 1" in r1["message"]
+    assert r2["code"] == "bad_request" and "pionts" in r2["message"]
+    assert r3["code"] == "bad_request" and "paper" in r3["message"]
+    assert r4["code"] == "refused"                    # the fake loop refuses; but it was submitted
+    assert [(r.kind, r.controller, r.trajectory.name) for r in loop.requests] == [("run", "pd", "paper")]
+
+
+def test_a_loop_that_never_answers_gives_internal(served) -> None:
+    server, loop = served
+    loop.answer = False
+    with connect(server) as s:
+        reply = ask(s, protocol.encode_request("stop"))
+        assert reply["code"] == "internal" and "did not take" in reply["message"]
+        assert ask(s, protocol.encode_request("ping"))["ok"]
+
+
+def test_errors_keep_the_connection_and_oversize_closes_it(served) -> None:
+    server, _ = served
+    with connect(server) as s:
+        assert ask(s, b"{nope\n")["code"] == "bad_json"
+        assert ask(s, b'{"v": 9, "id": 5, "cmd": "status"}\n')["code"] == "unsupported_version"
+        assert ask(s, b"\n" + protocol.encode_request("ping"))["ok"]        # blank lines are skipped
+        assert ask(s, b"x" * 5000)["code"] == "too_large"
+        assert s.recv(10) == b""                                            # then closed
+    with connect(server) as s:                                              # the server lives on
+        assert ask(s, protocol.encode_request("ping"))["ok"]
+
+
+def test_pipelined_requests_are_answered_in_order(served) -> None:
+    server, _ = served
+    with connect(server) as s:
+        s.sendall(b"".join(protocol.encode_request("ping", request_id=i) for i in range(20)))
+        buf = b""
+        while buf.count(b"\n") < 20:
+            buf += s.recv(65536)
+    assert [json.loads(x)["id"] for x in buf.splitlines()] == list(range(20))
+
+
+def test_client_cap_refuses_the_extra_client(served) -> None:
+    server, _ = served
+    held = [connect(server) for _ in range(4)]
+    try:
+        for s in held:
+            assert ask(s, protocol.encode_request("ping"))["ok"]
+        with connect(server) as extra:
+            reply = ask(extra, protocol.encode_request("ping"))
+            assert reply["code"] == "refused" and "too many clients" in reply["message"]
+    finally:
+        for s in held:
+            s.close()
+
+
+def test_many_clients_at_once(served) -> None:
+    server, _ = served
+    errors: list[BaseException] = []
+
+    def client() -> None:
+        try:
+            with connect(server) as s:
+                for _ in range(25):
+                    assert ask(s, protocol.encode_request("status"))["ok"]
+        except BaseException as exc:  # noqa: BLE001 - collected and asserted below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=client) for _ in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert errors == []
+
+
+def test_stale_socket_is_replaced_and_a_live_one_is_not(tmp_path: Path) -> None:
+    path = tmp_path / "d.sock"
+    dead = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    dead.bind(str(path))
+    dead.close()                                   # the file stays, nobody listens
+    handler = CommandHandler(FakeLoop(), arm=ArmConfig(), run_root=None)
+    with OperatorServer(path, handler) as first:
+        with pytest.raises(OSError, match="another daemon"):
+            OperatorServer(path, handler).start()
+        assert first.path.exists()
+    assert not path.exists()
+    path.write_text("not a socket")
+    with pytest.raises(OSError, match="not a socket"):
+        OperatorServer(path, handler).start()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(st.lists(st.binary(max_size=200), min_size=1, max_size=5))
+def test_fuzzed_input_never_kills_the_server(served, chunks: list[bytes]) -> None:
+    server, _ = served
+    with connect(server) as s:
+        for c in chunks:
+            s.sendall(c)
+        s.sendall(b"\n")
+    with connect(server) as s:
+        assert ask(s, protocol.encode_request("ping"))["ok"]
