@@ -158,15 +158,20 @@ class Trajectory:
 
 # --------------------------------------------------------------------------- planning helpers
 
+#: Peaks of ds/dtau and d2s/dtau2 of the quintic, exactly (a rounded 5.7735 let a move exceed its limit).
+_QUINTIC_PEAK_SPEED = 15.0 / 8.0
+_QUINTIC_PEAK_ACCEL = 10.0 / math.sqrt(3.0)
+
+
 def move_duration_s(q0: Sequence[float], q1: Sequence[float], limits: JointLimits,
                     speed_fraction: float = 0.5, minimum_s: float = 0.5) -> float:
     """Shortest quintic duration from q0 to q1 that keeps every joint within ``speed_fraction`` of
-    its velocity and acceleration limits (quintic peaks: 1.875 dq/T and 5.7735 dq/T^2)."""
+    its velocity and acceleration limits (quintic peaks: 15/8 dq/T and 10/sqrt(3) dq/T^2)."""
     t = minimum_s
     for j in range(3):
         dq = abs(q1[j] - q0[j])
-        t = max(t, 1.875 * dq / (speed_fraction * limits.v_max_rad_s[j]),
-                math.sqrt(5.7735 * dq / (speed_fraction * limits.a_max_rad_s2[j])))
+        t = max(t, _QUINTIC_PEAK_SPEED * dq / (speed_fraction * limits.v_max_rad_s[j]),
+                math.sqrt(_QUINTIC_PEAK_ACCEL * dq / (speed_fraction * limits.a_max_rad_s2[j])))
     return t
 
 
@@ -237,6 +242,8 @@ def from_mapping(data: object, *, source: str = "<trajectory>", geometry: Geomet
                 joints[pname] = tuple(float(v) for v in kinematics.inverse(geometry, pt))  # type: ignore[assignment]
             except kinematics.UnreachableError as exc:
                 raise ConfigError(source, f"points.{pname}", list(pt), str(exc)) from exc
+    if not spec_.cycle:
+        raise ConfigError(source, "cycle", [], "at least one step (hold_s or move_to)")
     if spec_.start not in joints:
         raise ConfigError(source, "start", spec_.start, f"one of the points: {', '.join(sorted(joints))}")
     segments: list[Segment] = []
@@ -279,12 +286,19 @@ def validate(traj: Trajectory, arm: ArmConfig, dt_s: float = 0.01) -> None:
     lim = arm.limits
     for seg in traj.segments:
         n = max(1, int(math.ceil((seg.t1_s - seg.t0_s) / dt_s)))
-        for t in np.linspace(seg.t0_s, seg.t1_s, n + 1):
+        times = np.linspace(seg.t0_s, seg.t1_s, n + 1)
+        if seg.kind == "move":  # a grid can step over the quintic's peaks: check them exactly
+            times = np.sort(np.concatenate([times, seg.t0_s + (seg.t1_s - seg.t0_s) * _QUINTIC_PEAKS_TAU]))
+        for t in times:
             try:
                 q, qd, qdd = seg.sample(float(t), traj.geometry)
             except (kinematics.UnreachableError, np.linalg.LinAlgError) as exc:
                 raise TrajectoryLimitError(seg.label, 0, float(t), "reachability", float("nan"), str(exc)) from exc
             _check_sample(seg.label, float(t), q, qd, qdd, lim, traj.geometry)
+
+
+#: Where the quintic's speed (tau = 1/2) and acceleration (tau = 1/2 -+ sqrt(3)/6) peak.
+_QUINTIC_PEAKS_TAU = np.array([0.5 - math.sqrt(3.0) / 6.0, 0.5, 0.5 + math.sqrt(3.0) / 6.0])
 
 
 def _check_sample(label: str, t: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
