@@ -36,6 +36,8 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
         raise ConfigError(str(p), "", None, f"invalid YAML{where}: {getattr(exc, 'problem', exc)}") from exc
+    except ValueError as exc:  # a scalar the YAML constructors reject, e.g. the date 2024-13-45
+        raise ConfigError(str(p), "", None, f"invalid YAML value: {exc}") from exc
     if data is None:
         data = {}
     if not isinstance(data, dict):

@@ -66,9 +66,9 @@ def build(cls: type[T], data: Any, *, source: str = "<config>", key: str = "") -
         raise ConfigError(source, key, data, f"expected a mapping of {cls.__name__} settings")
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(str(k) for k in data if k not in fields)
-    if unknown:
-        raise ConfigError(source, _join(key, unknown[0]), data[unknown[0]],
+    unknown = sorted((k for k in data if not isinstance(k, str) or k not in fields), key=str)
+    if unknown:  # keys need not be strings in YAML (``5: x``); name the original key
+        raise ConfigError(source, _join(key, str(unknown[0])), data[unknown[0]],
                           f"unknown key; allowed keys: {', '.join(sorted(fields))}")
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
@@ -162,7 +162,10 @@ def _convert(tp: Any, value: Any, source: str, path: str, meta: Mapping[str, Any
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(source, path, value, "expected a number" + _range_text(meta))
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond the float range
+            value = math.inf if value > 0 else -math.inf
         if not math.isfinite(value):
             raise ConfigError(source, path, value, "expected a finite number" + _range_text(meta))
         _check_range(value, source, path, meta)
