@@ -1,0 +1,83 @@
+"""Rigs: one driver over one simulated arm, the seam of the driver contract suite.
+
+A rig bundles a driver (already open) with the :class:`~drivers.sim_arm.SimArm` behind it, so a
+test can command through the driver and check the truth, or inject a fault and check what the
+driver reports.  ``advance(seconds)`` lets device time pass: the loopback rig moves its manual
+clock; an emulator rig waits real time while the emulator thread runs.  Tests therefore poll
+(:func:`poll`) instead of assuming that an effect is visible after a fixed time.
+
+Each driver has a module ``support.rig_<name>`` with a factory
+``make_rig(arm, tmp_path, request) -> Rig``; :data:`RIGS` maps the registry name to it.  A module
+that does not exist yet (its driver is still being written) is left out of :func:`available_rigs`,
+so the suite runs every driver that exists.
+"""
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, Protocol
+
+import pytest
+
+from controller.arm import ArmConfig
+from drivers.base import Driver, Feedback
+from drivers.sim_arm import SimArm
+
+
+class Rig(Protocol):
+    """A driver (open) and the simulated arm it talks to."""
+
+    driver: Driver
+    sim: SimArm
+
+    def advance(self, seconds: float) -> None:
+        """Let ``seconds`` of device time pass (a manual clock, or a real wait)."""
+
+    def close(self) -> None:
+        """Close the driver and stop anything the rig started (threads, ptys, buses).  Idempotent."""
+
+
+RigFactory = Callable[[ArmConfig, Path, pytest.FixtureRequest], Rig]
+
+#: Driver registry name -> module holding ``make_rig``.
+RIGS: dict[str, str] = {
+    "loopback": "support.rig_loopback",
+    "scorbot-serial": "support.rig_serial",
+    "daq-can": "support.rig_can",
+}
+
+
+def rig_factory(name: str) -> RigFactory | None:
+    """The factory of the rig ``name``, or None while its module does not exist yet."""
+    module_name = RIGS[name]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name == module_name:
+            return None
+        raise
+    return module.make_rig
+
+
+def available_rigs() -> list[str]:
+    """Registry names whose rig module exists."""
+    return [name for name in RIGS if rig_factory(name) is not None]
+
+
+def poll(rig: Rig, predicate: Callable[[Feedback], Any], *, deadline_s: float = 2.0,
+         step_s: float = 0.01) -> Feedback:
+    """Read until ``predicate(feedback)`` holds, advancing ``step_s`` between reads.
+
+    Raises:
+        AssertionError: not within ``deadline_s`` of device time (the last feedback is shown).
+    """
+    waited = 0.0
+    fb = rig.driver.read()
+    while not predicate(fb):
+        if waited >= deadline_s:
+            raise AssertionError(f"condition not met within {deadline_s} s; last feedback: {fb}")
+        rig.advance(step_s)
+        waited += step_s
+        fb = rig.driver.read()
+    return fb
