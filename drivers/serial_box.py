@@ -1,0 +1,346 @@
+"""The ``scorbot-serial`` driver: the Scorbot serial box (protocol v1, docs/protocol-serial.md).
+
+One request, one reply: every call sends a request and waits, up to ``reply_timeout_s``, for the
+reply carrying the request's ``seq``.  A reply with another ``seq`` is a late answer to an
+earlier request and is discarded.  A miss is retried at once (after a 0x00 so that the box drops
+any partial frame); ``max_consecutive_misses`` misses in a row raise
+:class:`~drivers.base.DriverTimeout`.  A call therefore takes at most
+``max_consecutive_misses * reply_timeout_s`` plus one poll interval.
+
+Per cycle: :meth:`ScorbotSerialDriver.read` is READ -> STATE; :meth:`~ScorbotSerialDriver.write`
+is ESTOP (when asked, and nothing else), ENABLE when the enable state changes (or the box lost
+it with no fault to explain why), then COMMAND with the duty.  ``u`` -> duty per mille:
+``round(clamp_u(u) * duty_permille_per_u)`` limited to ``+-duty_limit_permille``.
+
+Deadlines use the monotonic wall clock, not the injected ``clock``: the box is real hardware and
+answers in real time.  pyserial is imported in :meth:`~ScorbotSerialDriver.open` only.
+"""
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from config.schema import build, spec
+from controller.arm import ArmConfig
+from drivers import serial_codec as wire
+from drivers.base import Command, Driver, DriverIOError, DriverTimeout, Feedback, Vec3
+
+
+@dataclass(frozen=True)
+class SerialBoxOptions:
+    """Options of the serial box driver (``config/drivers/scorbot-serial.yaml``)."""
+
+    port: str = spec(doc="device path (/dev/ttyACM0, /dev/serial/by-id/...) or any pyserial URL")
+    baudrate: int = spec(1_000_000, gt=0, le=20_000_000, doc="UART baud rate (ignored by USB CDC-ACM)")
+    reply_timeout_s: float = spec(0.003, gt=0.0, le=1.0, doc="deadline of one reply, within the cycle [s]")
+    open_timeout_s: float = spec(0.5, gt=0.0, le=10.0,
+                                 doc="deadline of the INFO reply to HELLO at open (a USB box may still boot) [s]")
+    max_consecutive_misses: int = spec(3, ge=1, le=100, doc="missed replies in a row that raise TimeoutError")
+    watchdog_ms: int = spec(50, ge=wire.WATCHDOG_MIN_MS, le=wire.WATCHDOG_MAX_MS,
+                            doc="box watchdog sent with SET_WATCHDOG at open [ms]")
+    duty_permille_per_u: float = spec(1000.0, gt=0.0, le=1000.0, doc="duty per mille for u = 1")
+    duty_limit_permille: int = spec(500, ge=0, le=wire.DUTY_FULL_SCALE_PERMILLE,
+                                    doc="largest |duty| sent (500: a 24 V box on 12 V motors)")
+    require_firmware_prefix: str | None = spec(None, doc="refuse a box whose INFO firmware does not start with this")
+    write_timeout_s: float = spec(0.05, gt=0.0, le=5.0, doc="deadline of writing one frame to the port [s]")
+
+    def __post_init__(self) -> None:
+        if not self.port.strip():
+            raise ValueError("port must name a device or a pyserial URL")
+
+
+def build_options(options: Mapping[str, Any] | SerialBoxOptions | None) -> SerialBoxOptions:
+    """``SerialBoxOptions`` from a plain mapping (or pass one through).
+
+    Raises:
+        config.ConfigError (a ValueError): unknown option, wrong type, out of range, or no port.
+    """
+    if isinstance(options, SerialBoxOptions):
+        return options
+    return build(SerialBoxOptions, options, source="scorbot-serial driver options")
+
+
+class BoxError(DriverIOError):
+    """The box answered a request with ERROR.  ``code`` is a :class:`serial_codec.ErrorCode`."""
+
+    def __init__(self, port: str, request: wire.Message, code: int) -> None:
+        self.port, self.request, self.code = port, request, code
+        super().__init__(f"{port}: the box refused {request.TYPE.name} with ERROR {code} "
+                         f"({wire.error_meaning(code)})")
+
+
+class ProtocolMismatch(DriverIOError):
+    """The device is not a serial box of protocol 1 with 3 axes (or not the required firmware)."""
+
+
+class ScorbotSerialDriver(Driver):
+    """The driver contract over the serial box.
+
+    Args:
+        arm: the arm config (counts per rad and directions of the encoders, u_max).
+        options: a mapping of :class:`SerialBoxOptions` keys or a ``SerialBoxOptions``.
+        clock: accepted for the contract; the box keeps its own time (``Feedback.device_time_s``).
+
+    Raises:
+        ValueError: bad options (``config.ConfigError``), naming the option.
+    """
+
+    name = "scorbot-serial"
+
+    def __init__(self, arm: ArmConfig, options: Mapping[str, Any] | SerialBoxOptions | None = None,
+                 clock: Callable[[], float] | None = None) -> None:
+        super().__init__(arm, None, clock)
+        self.options = build_options(options)
+        self.info: wire.Info | None = None
+        #: why the last close could not power off or release the port cleanly (None: it could)
+        self.close_error: str | None = None
+        self._serial: Any = None
+        self._parser = wire.FrameParser()
+        self._inbox: deque[wire.Message] = deque()
+        self._seq = 0
+        self._enable_requested = False
+        self._last_state: wire.State | None = None
+        self._stale_replies = 0
+        o = self.options
+        # how long one blocking read may wait: bounds the overshoot past a deadline
+        self._poll_s = max(0.0005, min(o.reply_timeout_s / 4.0, 0.005))
+
+    @property
+    def u_limit(self) -> Vec3:
+        """The arm's u_max, further limited by what the duty limit lets through."""
+        o = self.options
+        cap = o.duty_limit_permille / o.duty_permille_per_u
+        return tuple(min(v, cap) for v in self.arm.limits.u_max)  # type: ignore[return-value]
+
+    @property
+    def last_state(self) -> wire.State | None:
+        """The last STATE the box sent (for status displays and tests)."""
+        return self._last_state
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def open(self) -> None:
+        """Open the port, check the box (HELLO -> INFO), set its watchdog, power everything off.
+
+        Raises:
+            ValueError: pyserial rejects the port URL or a port setting (naming the port).
+            DriverIOError: the port cannot be opened, or the device is not a protocol-1 box with
+                3 axes and the required firmware (:class:`ProtocolMismatch`), or it answers ERROR.
+            DriverTimeout: the box does not answer.
+        """
+        if self._open:
+            return
+        import serial  # the driver's library, imported on open only
+
+        o = self.options
+        try:
+            port = serial.serial_for_url(o.port, baudrate=o.baudrate, timeout=self._poll_s,
+                                         write_timeout=o.write_timeout_s)
+        except ValueError as exc:
+            raise ValueError(f"scorbot-serial option port = {o.port!r}: {exc}") from exc
+        except OSError as exc:  # SerialException is an OSError
+            raise DriverIOError(f"{o.port}: cannot open the serial box port: {exc}") from exc
+        self._serial = port
+        try:
+            self._io(port.reset_input_buffer)
+            self._io(port.reset_output_buffer)
+            self._parser.reset()
+            self._inbox.clear()
+            self._send(b"\x00")  # ends any partial frame the box holds
+            self.info = self._check_info(self._request(wire.Hello(), timeout_s=o.open_timeout_s))
+            self._request(wire.SetWatchdog(o.watchdog_ms))
+            self._request(wire.Enable(0))
+            self._enable_requested = False
+        except BaseException:
+            self._close_port()
+            raise
+        self._open = True
+
+    def close(self) -> None:
+        """Best effort ENABLE 0, then close the port.  Safe to call twice."""
+        if self._serial is None:
+            return
+        try:
+            if self._open:
+                self._request(wire.Enable(0))
+        except (OSError, TimeoutError) as exc:  # best effort: the link may be the reason we close
+            self.close_error = str(exc)
+        finally:
+            self._open = False
+            self._close_port()
+
+    # -- the cycle --------------------------------------------------------------------------------
+    def read(self) -> Feedback:
+        """READ -> STATE, in SI units.
+
+        Raises:
+            DriverTimeout: no reply ``max_consecutive_misses`` times in a row.
+            DriverIOError: the port failed, the driver is not open, or the box answered ERROR.
+        """
+        state = self._request(wire.Read())
+        self.stats.cycles += 1
+        return self._feedback(state)
+
+    def write(self, command: Command) -> None:
+        """Apply ``command``: ESTOP, or ENABLE on a change, then COMMAND with the duty.
+
+        An ENABLE the box refuses with ERROR 4 (a latched fault or the e-stop input) is not an
+        error: the axes stay off, which the next Feedback shows.
+
+        Raises:
+            DriverTimeout, DriverIOError (see :meth:`read`); BoxError for any other ERROR.
+        """
+        if command.estop:
+            self._request(wire.Estop())
+            self._enable_requested = False
+            return
+        want = bool(command.enable)
+        if want != self._enable_requested or (want and self._box_lost_enable()):
+            self._request(wire.Enable(wire.AXIS_MASK_ALL if want else 0), refusal_ok=True)
+            self._enable_requested = want
+        u = self.clamp_u(command.u) if want else (0.0, 0.0, 0.0)
+        self._request(wire.Command(self.duty_permille(u)))
+
+    def duty_permille(self, u: Sequence[float]) -> tuple[int, int, int]:
+        """The duty per mille sent for ``u`` [-] (already clamped to ``u_limit``)."""
+        o = self.options
+        lim = o.duty_limit_permille
+        return tuple(max(-lim, min(lim, int(round(v * o.duty_permille_per_u)))) for v in u)  # type: ignore[return-value]
+
+    # -- explicit device operations -------------------------------------------------------------
+    def clear_faults(self) -> None:
+        """CLEAR: the box clears the latches whose cause is gone and enables nothing."""
+        self._request(wire.Clear())
+
+    def zero_encoders(self, joints: Sequence[int]) -> None:
+        """ZERO the counters of ``joints`` (1-based).
+
+        Raises:
+            ValueError: a joint is not 1, 2 or 3.
+        """
+        mask = 0
+        for j in joints:
+            if isinstance(j, bool) or not isinstance(j, int) or not 1 <= j <= 3:
+                raise ValueError(f"joint must be 1, 2 or 3, got {j!r}")
+            mask |= 1 << (j - 1)
+        self._request(wire.Zero(mask))
+
+    # -- internals: one request -------------------------------------------------------------------
+    def _request(self, msg: wire.Message, *, timeout_s: float | None = None,
+                 refusal_ok: bool = False) -> wire.Message:
+        """Send ``msg`` with a fresh seq and return its reply (STATE or INFO, or ERROR 4 when
+        ``refusal_ok``), retrying misses."""
+        if self._serial is None:
+            raise DriverIOError(f"{self.options.port}: scorbot-serial driver is not open")
+        o = self.options
+        timeout_s = o.reply_timeout_s if timeout_s is None else timeout_s
+        for attempt in range(o.max_consecutive_misses):
+            self._seq = (self._seq + 1) & 0xFF
+            out = dataclasses.replace(msg, seq=self._seq)
+            self._send((b"\x00" if attempt else b"") + out.encode())
+            reply = self._await_reply(self._seq, time.monotonic() + timeout_s)
+            if reply is not None:
+                return self._check_reply(out, reply, refusal_ok)
+            self.stats.timeouts += 1
+            if attempt + 1 < o.max_consecutive_misses:
+                self.stats.retries += 1
+        raise DriverTimeout(f"{o.port}: no reply to {msg.TYPE.name} within {timeout_s} s, "
+                            f"{o.max_consecutive_misses} times in a row")
+
+    def _await_reply(self, seq: int, deadline: float) -> wire.Message | None:
+        port = self._serial
+        while True:
+            while self._inbox:
+                m = self._inbox.popleft()
+                if m.seq == seq:
+                    return m
+                self._stale_replies += 1
+            if time.monotonic() >= deadline:
+                return None
+            data = self._io(lambda: port.read(max(1, port.in_waiting)))
+            if data:
+                self._inbox.extend(self._parser.feed(data))
+                self._update_stats()
+
+    def _check_reply(self, request: wire.Message, reply: wire.Message, refusal_ok: bool) -> wire.Message:
+        if isinstance(reply, wire.Error):
+            if refusal_ok and reply.code == wire.ErrorCode.NOT_ALLOWED_NOW:
+                return reply
+            raise BoxError(self.options.port, request, reply.code)
+        expected = wire.Info if isinstance(request, wire.Hello) else wire.State
+        if not isinstance(reply, expected):
+            raise DriverIOError(f"{self.options.port}: {request.TYPE.name} was answered with "
+                                f"{reply.TYPE.name}, expected {expected.TYPE.name}")
+        if isinstance(reply, wire.State):
+            self._last_state = reply
+        return reply
+
+    def _check_info(self, info: wire.Message) -> wire.Info:
+        assert isinstance(info, wire.Info)  # _check_reply guarantees it for HELLO
+        o = self.options
+        if info.protocol != wire.PROTOCOL_VERSION or info.axes != wire.AXES:
+            raise ProtocolMismatch(
+                f"{o.port}: the device speaks protocol {info.protocol} with {info.axes} axes "
+                f"(firmware {info.firmware!r}); scorbot-serial needs protocol "
+                f"{wire.PROTOCOL_VERSION} with {wire.AXES} axes")
+        prefix = o.require_firmware_prefix
+        if prefix is not None and not info.firmware.startswith(prefix):
+            raise ProtocolMismatch(f"{o.port}: firmware {info.firmware!r} does not start with "
+                                   f"{prefix!r} (option require_firmware_prefix)")
+        return info
+
+    def _box_lost_enable(self) -> bool:
+        """The box reports axes off although enabling was asked for and nothing explains it
+        (it was power-cycled, or its latches were cleared): ask again."""
+        s = self._last_state
+        if s is None:
+            return False
+        off = (s.status & wire.STATUS_ENABLED_MASK) != wire.STATUS_ENABLED_MASK
+        blocked = s.status & (wire.STATUS_LATCHED_MASK | wire.STATUS_ESTOP_INPUT)
+        return off and not blocked
+
+    def _feedback(self, s: wire.Message) -> Feedback:
+        assert isinstance(s, wire.State)  # _check_reply guarantees it for READ
+        per_u = self.options.duty_permille_per_u
+        return Feedback(
+            q_rad=self.counts_to_rad(s.counts),
+            counts=s.counts,
+            home_switch=tuple(bool(s.switches >> j & 1) for j in range(3)),  # type: ignore[arg-type]
+            estop_input=bool(s.status & wire.STATUS_ESTOP_INPUT),
+            enabled=tuple(bool(s.status >> j & 1) for j in range(3)),  # type: ignore[arg-type]
+            faults=frozenset(name for bit, name in wire.LATCHED_FAULT_NAMES.items() if s.status & bit),
+            device_time_s=s.time_us * 1e-6,
+            output=tuple(d / per_u for d in s.duty),  # type: ignore[arg-type]
+        )
+
+    # -- internals: the port ----------------------------------------------------------------------
+    def _send(self, data: bytes) -> None:
+        port = self._serial
+        self._io(lambda: port.write(data))
+
+    def _io(self, op: Callable[[], Any]) -> Any:
+        """Run one pyserial call; its failures become DriverIOError naming the port."""
+        try:
+            return op()
+        except DriverIOError:
+            raise
+        except OSError as exc:  # SerialException, SerialTimeoutException, EIO
+            raise DriverIOError(f"{self.options.port}: serial I/O failed: {exc}") from exc
+
+    def _update_stats(self) -> None:
+        p = self._parser.stats
+        self.stats.dropped_frames = p.dropped
+        self.stats.extra.update(stale_replies=self._stale_replies, bad_crc=p.bad_crc,
+                                bad_cobs=p.bad_cobs, bad_length=p.bad_length,
+                                unknown_type=p.unknown_type, overlong=p.overlong)
+
+    def _close_port(self) -> None:
+        port, self._serial = self._serial, None
+        if port is not None:
+            try:
+                port.close()
+            except OSError as exc:  # closing a port whose device vanished
+                self.close_error = str(exc)
