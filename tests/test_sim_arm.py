@@ -162,19 +162,17 @@ def test_command_is_clamped_and_not_applied_while_disabled():
 def test_watchdog_trips_at_the_deadline_between_two_calls():
     sim = enabled_arm(u=(0.5, 0.5, 0.5))
     sim.advance_to(0.049)
-    assert sim.applied == (0.5, 0.5, 0.5)
-    q_at_deadline_reference = SimArm(ARM)
-    assert q_at_deadline_reference.set_enabled(True)
-    q_at_deadline_reference.command((0.5, 0.5, 0.5))
-    q_at_deadline_reference.advance_to(0.05)
+    assert sim.applied == (0.5, 0.5, 0.5) and not sim.latched
     sim.advance_to(0.3)
     assert sim.latched == {"watchdog"} and sim.applied == (0.0, 0.0, 0.0)
     assert not sim.set_enabled(True)
     assert sim.clear() and sim.set_enabled(True)
-    # the output went to zero at 0.05 s exactly: compare with an arm stopped there by hand
-    q_at_deadline_reference.set_enabled(False)
-    q_at_deadline_reference.advance_to(0.3)
-    np.testing.assert_allclose(sim.q_true, q_at_deadline_reference.q_true, atol=1e-9)
+    # the output went to zero at 0.05 s exactly: compare with an arm switched off there by hand
+    by_hand = enabled_arm(u=(0.5, 0.5, 0.5))
+    by_hand.advance_to(0.05)
+    by_hand.set_enabled(False)
+    by_hand.advance_to(0.3)
+    np.testing.assert_allclose(sim.q_true, by_hand.q_true, atol=1e-9)
 
 
 def test_watchdog_does_not_trip_while_fed_or_disabled():
