@@ -1,0 +1,85 @@
+"""The limit chain: what happens to the controller's u before it reaches the driver.
+
+In order, per joint (limits from ``ArmConfig.limits``):
+
+1. soft position limits: a homed joint beyond its soft limit gets no drive pushing it further out
+   (the component of u pointing outward is removed); a breach *while moving outward* by more than
+   ``SafetyConfig.soft_limit_margin_rad`` is reported (the loop makes it a category-1 fault);
+2. velocity limit: above ``velocity_limit_factor * v_max`` the drive pushing the joint faster in
+   its direction of motion is removed;
+3. saturation to the driver's ``u_limit``;
+4. finite check: a non-finite u becomes 0 and is reported (category 0).
+
+Pure: no state, no I/O.  Units: q [rad], q' [rad/s], u [-].
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from controller.arm import JointLimits
+from daemon.safety import SafetyConfig
+
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class LimitResult:
+    """The limited u and what each stage did (joint numbers are 1-based)."""
+
+    u: Vec3
+    soft_limit_breach: int | None = None     # first joint beyond a soft limit moving outward
+    nonfinite: int | None = None             # first joint whose u was not finite
+    position_limited: tuple[bool, bool, bool] = (False, False, False)
+    velocity_limited: tuple[bool, bool, bool] = (False, False, False)
+    saturated: tuple[bool, bool, bool] = (False, False, False)
+
+
+class LimitChain:
+    """Applies the four stages above.  ``u_limit`` is the driver's saturation per joint."""
+
+    def __init__(self, limits: JointLimits, safety: SafetyConfig, u_limit: Sequence[float]) -> None:
+        self.limits = limits
+        self.safety = safety
+        self.u_limit = tuple(min(float(a), float(b)) for a, b in zip(u_limit, limits.u_max))
+
+    def apply(self, u: Sequence[float], q: Sequence[float], qd: Sequence[float],
+              homed: Sequence[bool]) -> LimitResult:
+        lim = self.limits
+        margin = self.safety.soft_limit_margin_rad
+        vmax_factor = self.safety.velocity_limit_factor
+        out = [0.0, 0.0, 0.0]
+        pos_l = [False, False, False]
+        vel_l = [False, False, False]
+        sat = [False, False, False]
+        breach: int | None = None
+        nonfinite: int | None = None
+        for j in range(3):
+            v = float(u[j])
+            if not math.isfinite(v):
+                nonfinite = nonfinite or j + 1
+                out[j] = 0.0
+                continue
+            # 1. soft limits: only meaningful once the joint's zero is known.
+            if homed[j]:
+                if q[j] > lim.q_max_rad[j]:
+                    if v > 0.0:
+                        v, pos_l[j] = 0.0, True
+                    if q[j] > lim.q_max_rad[j] + margin and qd[j] > 0.0 and breach is None:
+                        breach = j + 1
+                elif q[j] < lim.q_min_rad[j]:
+                    if v < 0.0:
+                        v, pos_l[j] = 0.0, True
+                    if q[j] < lim.q_min_rad[j] - margin and qd[j] < 0.0 and breach is None:
+                        breach = j + 1
+            # 2. velocity: no drive that makes an over-speed joint faster.
+            if abs(qd[j]) > vmax_factor * lim.v_max_rad_s[j] and v * qd[j] > 0.0:
+                v, vel_l[j] = 0.0, True
+            # 3. saturation.
+            cap = self.u_limit[j]
+            if v > cap or v < -cap:
+                v, sat[j] = max(-cap, min(cap, v)), True
+            out[j] = v
+        return LimitResult((out[0], out[1], out[2]), breach, nonfinite, tuple(pos_l), tuple(vel_l),  # type: ignore[arg-type]
+                           tuple(sat))  # type: ignore[arg-type]

@@ -1,0 +1,58 @@
+"""Joint velocity from encoder angles when the device does not measure it.
+
+``Feedback.qd_rad_s`` is None for every real device: the loop differentiates q over the time
+between samples (the device's own clock when it advances, else the loop's) and smooths the
+result with a first-order low-pass filter of cutoff ``filter_hz`` (0 = no filter).  With an
+ideal simulated sensor (qd given) the estimator passes the value through unchanged.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+
+class VelocityEstimator:
+    """Backward difference of q with an optional first-order low-pass [rad/s]."""
+
+    def __init__(self, nominal_dt_s: float, filter_hz: float = 0.0) -> None:
+        if not (nominal_dt_s > 0.0) or filter_hz < 0.0:
+            raise ValueError("need nominal_dt_s > 0 and filter_hz >= 0")
+        self.nominal_dt_s = nominal_dt_s
+        self.filter_hz = filter_hz
+        self._q_prev: np.ndarray | None = None
+        self._qd = np.zeros(3)
+
+    def reset(self, joints: Sequence[int] | None = None) -> None:
+        """Forget the history (all joints, or the 0-based ``joints`` whose zero just moved)."""
+        if joints is None or self._q_prev is None:
+            self._q_prev = None
+            self._qd = np.zeros(3)
+            return
+        for j in joints:
+            self._q_prev[j] = math.nan
+            self._qd[j] = 0.0
+
+    def update(self, q: Sequence[float], qd_measured: Sequence[float] | None, dt_s: float) -> np.ndarray:
+        """The velocity estimate for the sample ``q`` taken ``dt_s`` seconds after the previous one."""
+        qa = np.asarray(q, dtype=float)
+        if qd_measured is not None:
+            self._q_prev = qa.copy()
+            self._qd = np.asarray(qd_measured, dtype=float).copy()
+            return self._qd.copy()
+        if self._q_prev is None:
+            self._q_prev = qa.copy()
+            return self._qd.copy()
+        dt = dt_s
+        if not (dt > 0.0) or dt > 100.0 * self.nominal_dt_s:
+            dt = self.nominal_dt_s   # a device clock that wrapped, stood still or jumped
+        raw = (qa - self._q_prev) / dt
+        raw = np.where(np.isfinite(raw), raw, 0.0)   # a joint just re-zeroed has no history
+        if self.filter_hz > 0.0:
+            alpha = 1.0 - math.exp(-2.0 * math.pi * self.filter_hz * dt)
+            self._qd = self._qd + alpha * (raw - self._qd)
+        else:
+            self._qd = raw
+        self._q_prev = qa.copy()
+        return self._qd.copy()
