@@ -8,16 +8,18 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from controller.base import TrackingController
+from controller.dhp import DHPConfig, DHPController
 from controller.pd import PDConfig, PDController
 from controller.plant_model import PlantParams
 
-CONTROLLER_NAMES = ("pd",)
+CONTROLLER_NAMES = ("dhp", "pd")
 
 
 @dataclass(frozen=True)
 class ControllersConfig:
     """The settings of every controller, one field per name in :data:`CONTROLLER_NAMES`."""
 
+    dhp: DHPConfig = field(default_factory=DHPConfig, metadata={"doc": "DHP tracking controller"})
     pd: PDConfig = field(default_factory=PDConfig, metadata={"doc": "PD-only baseline"})
 
 
@@ -34,6 +36,8 @@ def make_controller(name: str, config: ControllersConfig, model: PlantParams, se
     Raises:
         ValueError: ``name`` is not a known controller.
     """
+    if name == "dhp":
+        return DHPController(config.dhp, model, seed)
     if name == "pd":
         return PDController(config.pd, model)
     raise ValueError(f"unknown controller {name!r}; known controllers: {', '.join(CONTROLLER_NAMES)}")

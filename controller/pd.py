@@ -53,37 +53,58 @@ class TrackingErrors:
     s: Vec3
 
 
-def check_step_inputs(q: Sequence[float], qd: Sequence[float], ref: Reference, h: float) -> None:
-    """Reject a step whose inputs cannot give a trustworthy command.
+@dataclass(frozen=True)
+class StepInputs:
+    """One step's measurements and reference as float tuples (the hot paths work on floats)."""
+
+    q: Vec3
+    qd: Vec3
+    q_d: Vec3
+    qd_d: Vec3
+    qdd_d: Vec3
+
+
+def _floats3(v: Sequence[float]) -> Vec3:
+    values = v.tolist() if type(v) is np.ndarray and v.shape == (3,) else [float(x) for x in v]
+    if len(values) != 3:
+        raise ValueError(f"expected 3 joint values, got {len(values)}")
+    return tuple(values)  # type: ignore[return-value]
+
+
+def step_inputs(q: Sequence[float], qd: Sequence[float], ref: Reference, h: float) -> StepInputs:
+    """The inputs of a step as floats, checked.
 
     Raises:
-        ValueError: h is not a positive finite number of seconds.
+        ValueError: h is not a positive finite number of seconds, or a vector is not of length 3.
         ControllerDiverged: a measured or reference value is not finite (a sensor or a trajectory
             gone wrong; the daemon stops, as for any divergence).
     """
     if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0.0):
         raise ValueError(f"the sample time h must be a positive number of seconds, got {h!r}")
-    for label, vec in (("q", q), ("q'", qd), ("q_d", ref.q), ("q'_d", ref.qd), ("q''_d", ref.qdd)):
-        for j in range(3):
-            if not math.isfinite(vec[j]):
-                raise ControllerDiverged(f"input {label} joint {j + 1}", float(vec[j]))
+    inputs = StepInputs(_floats3(q), _floats3(qd), _floats3(ref.q), _floats3(ref.qd), _floats3(ref.qdd))
+    if not math.isfinite(sum(inputs.q + inputs.qd + inputs.q_d + inputs.qd_d + inputs.qdd_d)):
+        # A non-finite sum means a non-finite value (or absurd magnitudes): name the first one.
+        for label, values in (("q", inputs.q), ("q'", inputs.qd), ("q_d", inputs.q_d), ("q'_d", inputs.qd_d),
+                              ("q''_d", inputs.qdd_d)):
+            require_finite(f"input {label}", values)
+        raise ControllerDiverged("input magnitudes", float("inf"))
+    return inputs
 
 
-def tracking_errors(gains: TrackingGains, q: Sequence[float], qd: Sequence[float], ref: Reference) -> TrackingErrors:
+def tracking_errors(gains: TrackingGains, x: StepInputs) -> TrackingErrors:
     """e = q - q_d, e2 = q' - q'_d, s = e2 + Lambda e (paper-model.md 2.3)."""
     lam = gains.lambda_
-    e = (float(q[0] - ref.q[0]), float(q[1] - ref.q[1]), float(q[2] - ref.q[2]))
-    e2 = (float(qd[0] - ref.qd[0]), float(qd[1] - ref.qd[1]), float(qd[2] - ref.qd[2]))
+    e = (x.q[0] - x.q_d[0], x.q[1] - x.q_d[1], x.q[2] - x.q_d[2])
+    e2 = (x.qd[0] - x.qd_d[0], x.qd[1] - x.qd_d[1], x.qd[2] - x.qd_d[2])
     s = (e2[0] + lam[0] * e[0], e2[1] + lam[1] * e[1], e2[2] + lam[2] * e[2])
     return TrackingErrors(e, e2, s)
 
 
-def additional_signal(gains: TrackingGains, err: TrackingErrors, ref: Reference, h: float) -> Vec3:
+def additional_signal(gains: TrackingGains, err: TrackingErrors, x: StepInputs, h: float) -> Vec3:
     """Y_D = h (q''_d - Lambda e2), the "additional control signal from the discretisation" (20)."""
     lam = gains.lambda_
-    return (h * (float(ref.qdd[0]) - lam[0] * err.e2[0]),
-            h * (float(ref.qdd[1]) - lam[1] * err.e2[1]),
-            h * (float(ref.qdd[2]) - lam[2] * err.e2[2]))
+    a = x.qdd_d
+    return (h * (a[0] - lam[0] * err.e2[0]), h * (a[1] - lam[1] * err.e2[1]), h * (a[2] - lam[2] * err.e2[2]))
 
 
 def to_u_scale(model: PlantParams, q: Sequence[float], v: Sequence[float], h: float) -> Vec3:
@@ -105,6 +126,11 @@ def vec(values: Sequence[float]) -> np.ndarray:
     return np.array(values, dtype=float)
 
 
+def rows(*vectors: Sequence[float]) -> list[np.ndarray]:
+    """Many 3-vectors as rows of one fresh array (one allocation for all the ControlOutput fields)."""
+    return list(np.array(vectors, dtype=float))
+
+
 def zeros3() -> np.ndarray:
     return np.zeros(3)
 
@@ -123,13 +149,13 @@ class PDController(TrackingController):
         """Nothing is learned; nothing to forget."""
 
     def step(self, q: np.ndarray, qd: np.ndarray, ref: Reference, h: float) -> ControlOutput:
-        check_step_inputs(q, qd, ref, h)
+        x = step_inputs(q, qd, ref, h)
         gains = self.config.gains
-        err = tracking_errors(gains, q, qd, ref)
+        err = tracking_errors(gains, x)
         kd = gains.k_d
-        u_pd = to_u_scale(self.model, q, (kd[0] * err.s[0], kd[1] * err.s[1], kd[2] * err.s[2]), h)
-        y_d = additional_signal(gains, err, ref, h)
-        u_d = to_u_scale(self.model, q, (-y_d[0], -y_d[1], -y_d[2]), h)
+        u_pd = to_u_scale(self.model, x.q, (kd[0] * err.s[0], kd[1] * err.s[1], kd[2] * err.s[2]), h)
+        y_d = additional_signal(gains, err, x, h)
+        u_d = to_u_scale(self.model, x.q, (-y_d[0], -y_d[1], -y_d[2]), h)
         u = (u_pd[0] + u_d[0], u_pd[1] + u_d[1], u_pd[2] + u_d[2])
         require_finite("u", u)
         return ControlOutput(u=vec(u), U_A=zeros3(), U_PD=vec(u_pd), U_S=zeros3(), U_D=vec(u_d),
