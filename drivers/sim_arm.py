@@ -406,6 +406,7 @@ class SimArm:
                     t_end = min(t_end, deadline)
                 self._integrate(t_end - self._t)
                 self._t = t_end
+            self._t = max(self._t, t_s)  # a remainder below _TIME_EPS_S is not integrated
 
     # -- internals ------------------------------------------------------------------------------
     def _raw_counts(self) -> tuple[int, int, int]:

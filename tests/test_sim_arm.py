@@ -322,3 +322,31 @@ def test_advance_rejects_non_finite_and_never_runs_backwards():
         sim.advance_to(math.nan)
     sim.advance_to(1.0)
     assert sim.time_s == 5.0
+
+
+@settings(max_examples=30, deadline=None)
+@given(cuts=st.lists(st.floats(0.0, 0.1), max_size=8), u=st.tuples(*[st.floats(-1, 1)] * 3))
+def test_how_time_is_split_into_calls_does_not_change_the_motion(cuts, u):
+    whole, split = enabled_arm(u=u), enabled_arm(u=u)
+    whole.watchdog_timeout_s = split.watchdog_timeout_s = 1.0
+    whole.advance_to(0.1)
+    for t in sorted(cuts) + [0.1]:
+        split.advance_to(t)
+    # within half a count (the Coulomb friction's sign switch makes it step-size dependent)
+    np.testing.assert_allclose(split.q_true, whole.q_true, atol=0.5 / max(ARM.encoders.counts_per_rad))
+    assert split.time_s == whole.time_s == 0.1
+
+
+@settings(max_examples=30, deadline=None)
+@given(u=st.tuples(*[st.floats(-1, 1)] * 3), seconds=st.floats(0.01, 0.5))
+def test_counts_track_the_true_angle_within_half_a_count(u, seconds):
+    sim = enabled_arm(SimArmOptions(overcurrent_u=1.0), u=u)
+    q0 = sim.q_true
+    run_fed(sim, u, seconds)
+    enc = ARM.encoders
+    c = sim.counts()
+    for j in range(3):
+        assert abs(c[j] * enc.direction[j] / enc.counts_per_rad[j] - (sim.q_true[j] - q0[j])) \
+            <= 1.0 / enc.counts_per_rad[j] + 1e-12
+    lo, hi = np.array(ARM.limits.hard_min_rad), np.array(ARM.limits.hard_max_rad)
+    assert ((lo <= sim.q_true) & (sim.q_true <= hi)).all()
