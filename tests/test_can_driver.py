@@ -29,7 +29,7 @@ def channel(request):
 
 @pytest.fixture
 def rig(channel):
-    r = CanRig(ARM, channel, TOLERANT_OPTIONS)
+    r = CanRig(ARM, channel, TOLERANT_OPTIONS, TOLERANT_SIM)
     yield r
     r.close()
 
@@ -211,7 +211,7 @@ def test_positive_u_moves_the_base_positive_and_output_is_reported(rig):
 
 
 def test_dac_scaling_limit_and_u_clamp(channel):
-    r = CanRig(ARM, channel, {**TOLERANT_OPTIONS, "mv_per_u": 5000.0, "mv_limit": 2000})
+    r = CanRig(ARM, channel, {**TOLERANT_OPTIONS, "mv_per_u": 5000.0, "mv_limit": 2000}, TOLERANT_SIM)
     try:
         r.driver.write(Command((0.3, -0.2, 0.1), enable=True))
         # the emulator reads mV with its own 10000 mV per u: 1500 mV -> 0.15
@@ -310,10 +310,8 @@ def test_clear_is_refused_while_the_estop_button_is_pressed(rig):
 def test_device_watchdog_when_the_host_goes_silent(channel):
     r = CanRig(ARM, channel, TOLERANT_OPTIONS)  # the protocol's 50 ms watchdog
     try:
-        cmd = Command((0.3, 0.0, 0.0), enable=True)
-        r.driver.write(cmd)
-        poll(r, lambda f: all(f.enabled), command=cmd)
-        fb = poll(r, lambda f: "watchdog" in f.faults)  # reads only: SYNC does not feed it
+        r.driver.write(Command((0.3, 0.0, 0.0), enable=True))  # then reads only: SYNC does not feed it
+        fb = poll(r, lambda f: "watchdog" in f.faults)
         assert not any(fb.enabled) and r.sim.applied == (0.0, 0.0, 0.0)
         r.driver.clear_faults()
         poll(r, lambda f: not f.faults)

@@ -53,8 +53,11 @@ class CanRig:
         time.sleep(seconds)
 
     def close(self) -> None:
-        self.driver.close()
-        self.emulator.stop()
+        """Close the driver, then stop the emulator (joins its thread, frees the bus).  Idempotent."""
+        try:
+            self.driver.close()
+        finally:
+            self.emulator.stop()
 
 
 #: Driver options that tolerate a loaded test machine (the virtual bus round trip has a p99 of
