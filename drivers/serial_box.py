@@ -258,6 +258,7 @@ class ScorbotSerialDriver(Driver):
                 if m.seq == seq:
                     return m
                 self._stale_replies += 1
+                self.stats.extra["stale_replies"] = self._stale_replies
             if time.monotonic() >= deadline:
                 return None
             data = self._io(lambda: port.read(max(1, port.in_waiting)))
