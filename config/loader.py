@@ -1,0 +1,358 @@
+"""The one place a deployment's configuration is assembled: entry file, includes, overrides.
+
+A deployment is one entry YAML (``config/service/*.yaml``) naming the arm file, the driver and
+its options file and the controllers' files, and holding the ``loop``, ``safety`` and
+``service`` sections.  :func:`load_service_config` turns it into one frozen
+:class:`ServiceConfig`.  Precedence, highest first (docs/operations.md):
+
+1. command line (``scorbotd --socket``, ``--run-dir``, ``--log-level``, ``--set KEY=VALUE``),
+2. environment (:data:`ENV_KEYS`, e.g. ``SCORBOT_SOCKET``),
+3. the entry file (relative paths in it resolve against the file's folder),
+4. the dataclass defaults.
+
+Every error is a :class:`config.schema.ConfigError` naming the file (or the environment
+variable / command-line option), the key path, the value and what is allowed.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal, get_type_hints
+
+from config.files import read_yaml, shipped
+from config.schema import ConfigError, build, spec, to_plain
+from controller.arm import ArmConfig, Geometry
+
+if TYPE_CHECKING:
+    from controller.factory import ControllersConfig
+    from controller.trajectory import Trajectory
+    from daemon.loop import LoopConfig, SafetyConfig
+
+#: Environment variable -> entry-file key it overrides (the value is parsed as a YAML scalar).
+ENV_KEYS: dict[str, str] = {
+    "SCORBOT_SOCKET": "service.socket_path",
+    "SCORBOT_SOCKET_GROUP": "service.socket_group",
+    "SCORBOT_RUN_DIR": "service.run_dir",
+    "SCORBOT_LOG_LEVEL": "service.log_level",
+    "SCORBOT_PERIOD_S": "loop.period_s",
+}
+#: Environment variable naming the entry file when ``--config`` is not given.
+ENV_CONFIG = "SCORBOT_CONFIG"
+DEFAULT_CONFIG = shipped("service/loopback.yaml")
+SOCKET_NAME = "scorbotd.sock"
+SYSTEM_SOCKET = Path("/run/scorbot") / SOCKET_NAME
+SYSTEM_RUN_DIR = Path("/var/lib/scorbot/runs")
+
+#: Keys of the entry file whose values are paths (resolved against the file's folder).
+_PATH_KEYS = ("arm", "driver.options", "service.socket_path", "service.run_dir")
+
+
+@dataclass(frozen=True)
+class ServiceSection:
+    """The ``service`` section: the operator socket, the run directory and logging."""
+
+    socket_path: str | None = spec(None, doc="operator socket; null: $RUNTIME_DIRECTORY, "
+                                             "$XDG_RUNTIME_DIR/scorbot or /run/scorbot, then scorbotd.sock")
+    socket_group: str | None = spec("scorbot", doc="group owning the socket (warned and skipped if it does not exist)")
+    socket_mode: int | str = spec("0660", ge=0, le=0o777, doc="permission bits of the socket, octal text like \"0660\"")
+    run_dir: str | None = spec(None, doc="telemetry runs; null: $STATE_DIRECTORY/runs, "
+                                         "$XDG_STATE_HOME/scorbot/runs or /var/lib/scorbot/runs")
+    log_level: Literal["debug", "info", "warning", "error"] = spec("info", doc="lowest level logged")
+    status_summary_interval_s: float = spec(60.0, ge=0.5, le=86400.0, doc="period of the loop-statistics log line")
+    max_clients: int = spec(16, ge=1, le=256, doc="simultaneous socket clients; more are refused")
+    client_idle_timeout_s: float = spec(300.0, gt=0.0, le=86400.0, doc="a silent client is closed after this")
+    reply_timeout_s: float = spec(5.0, gt=0.0, le=120.0, doc="longest wait for the loop to take a command")
+
+    def __post_init__(self) -> None:
+        if isinstance(self.socket_mode, str) and not re.fullmatch(r"0?[0-7]{3}", self.socket_mode):
+            raise ValueError(f"socket_mode {self.socket_mode!r}: octal permission text like \"0660\"")
+
+    @property
+    def socket_mode_bits(self) -> int:
+        """The mode as an integer (YAML 1.1 reads an unquoted 0660 as the octal number already)."""
+        return int(self.socket_mode, 8) if isinstance(self.socket_mode, str) else self.socket_mode
+
+
+@dataclass(frozen=True)
+class DriverRef:
+    """The ``driver`` section: a registered driver name and its options file."""
+
+    name: str = spec(doc="registered driver: loopback, scorbot-serial, daq-can")
+    options: str | None = spec(None, doc="YAML file of the driver's options (null: the driver's defaults)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class _EntryFile:
+    """The keys of an entry file other than loop, safety and service (built separately)."""
+
+    format: Literal[1] = 1
+    description: str = ""
+    arm: str = spec(doc="the arm file")
+    driver: DriverRef = spec(doc="the driver")
+    controllers: dict[str, str] = spec(default_factory=dict, doc="controller name -> its YAML file")
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """Everything scorbotd needs, loaded and checked.  ``sources`` names the file of each part."""
+
+    arm: ArmConfig
+    driver: str
+    driver_options: Mapping[str, Any]
+    controllers: "ControllersConfig"
+    loop: "LoopConfig"
+    safety: "SafetyConfig"
+    service: ServiceSection
+    sources: Mapping[str, str] = field(default_factory=dict)
+
+    def socket_path(self, env: Mapping[str, str] | None = None) -> Path:
+        """Where the daemon listens: the configured path, else :func:`default_socket_path`."""
+        return Path(self.service.socket_path) if self.service.socket_path else default_socket_path(env)
+
+    def run_dir(self, env: Mapping[str, str] | None = None) -> Path:
+        return Path(self.service.run_dir) if self.service.run_dir else default_run_dir(env)
+
+    def snapshot(self) -> dict[str, Any]:
+        """The whole configuration as plain data (for the telemetry header and --print-config)."""
+        return {"arm": to_plain(self.arm), "driver": {"name": self.driver, "options": to_plain(self.driver_options)},
+                "controllers": to_plain(self.controllers), "loop": to_plain(self.loop),
+                "safety": to_plain(self.safety), "service": to_plain(self.service), "sources": dict(self.sources)}
+
+
+@dataclass(frozen=True)
+class Override:
+    """One value set from outside the file: ``key`` dotted (``loop.period_s``), ``origin`` for errors."""
+
+    key: str
+    value: Any
+    origin: str
+
+
+# --------------------------------------------------------------------------- default locations
+
+def _env(env: Mapping[str, str] | None) -> Mapping[str, str]:
+    return os.environ if env is None else env
+
+
+def default_socket_path(env: Mapping[str, str] | None = None) -> Path:
+    """$RUNTIME_DIRECTORY (systemd), else $XDG_RUNTIME_DIR/scorbot for a non-root user, else /run/scorbot."""
+    e = _env(env)
+    if e.get("RUNTIME_DIRECTORY"):
+        return Path(e["RUNTIME_DIRECTORY"].split(":")[0]) / SOCKET_NAME
+    if os.geteuid() != 0 and e.get("XDG_RUNTIME_DIR"):
+        return Path(e["XDG_RUNTIME_DIR"]) / "scorbot" / SOCKET_NAME
+    return SYSTEM_SOCKET
+
+
+def client_socket_path(env: Mapping[str, str] | None = None) -> Path:
+    """The socket scorbotctl talks to without --socket: $SCORBOT_SOCKET, else the user's own
+    daemon's socket if it exists, else the system daemon's."""
+    e = _env(env)
+    if e.get("SCORBOT_SOCKET"):
+        return Path(e["SCORBOT_SOCKET"])
+    mine = default_socket_path(e)
+    return mine if mine.exists() else SYSTEM_SOCKET
+
+
+def default_run_dir(env: Mapping[str, str] | None = None) -> Path:
+    """$STATE_DIRECTORY/runs (systemd), else $XDG_STATE_HOME (or ~/.local/state)/scorbot/runs for a
+    non-root user, else /var/lib/scorbot/runs."""
+    e = _env(env)
+    if e.get("STATE_DIRECTORY"):
+        return Path(e["STATE_DIRECTORY"].split(":")[0]) / "runs"
+    if os.geteuid() != 0:
+        base = e.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
+        return Path(base) / "scorbot" / "runs"
+    return SYSTEM_RUN_DIR
+
+
+# --------------------------------------------------------------------------- overrides
+
+def env_overrides(env: Mapping[str, str] | None = None) -> list[Override]:
+    """The :data:`ENV_KEYS` variables that are set, as overrides."""
+    e = _env(env)
+    return [Override(key, _scalar(e[name]), f"environment variable {name}")
+            for name, key in ENV_KEYS.items() if e.get(name, "") != ""]
+
+
+def parse_set_option(text: str) -> Override:
+    """``KEY=VALUE`` from ``--set`` (VALUE parsed as YAML).  Raises ConfigError naming the option."""
+    key, sep, value = text.partition("=")
+    key = key.strip()
+    if not sep or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", key):
+        raise ConfigError("command line --set", key, text, "KEY=VALUE with a dotted key such as loop.period_s=0.02")
+    return Override(key, _scalar(value), f"command line --set {key}")
+
+
+def _scalar(text: str) -> Any:
+    import yaml
+
+    try:
+        return yaml.safe_load(text) if text.strip() else text
+    except yaml.YAMLError:
+        return text  # not YAML: keep the text; the schema then says what type was expected
+
+
+def _apply(tree: dict[str, Any], override: Override, base: Path) -> dict[str, Any]:
+    value = override.value
+    if (override.key in _PATH_KEYS or override.key.startswith("controllers.")) and isinstance(value, str):
+        value = str(_resolve(value, base))
+    nested: Any = value
+    for part in reversed(override.key.split(".")):
+        nested = {part: nested}
+    return _merge(tree, nested)
+
+
+def _merge(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = _merge(out[k], v) if isinstance(v, Mapping) and isinstance(out.get(k), Mapping) else v
+    return out
+
+
+def _resolve(path: str, base: Path) -> Path:
+    p = Path(path).expanduser()
+    return p if p.is_absolute() else (base / p).resolve()
+
+
+def _get(tree: Mapping[str, Any], dotted: str) -> Any:
+    node: Any = tree
+    for part in dotted.split("."):
+        if not isinstance(node, Mapping) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+# --------------------------------------------------------------------------- loading
+
+def load_service_config(path: str | Path | None = None, overrides: Sequence[Override] = (),
+                        env: Mapping[str, str] | None = None) -> ServiceConfig:
+    """Load a deployment: ``path`` (else $SCORBOT_CONFIG, else the shipped loopback file), then the
+    environment overrides, then ``overrides`` (the command line's, highest precedence).
+
+    Raises:
+        ConfigError: naming the file (or variable / option), the key path, the value and what is
+            allowed, for any missing file, unknown key, wrong type or out-of-range value.
+    """
+    e = _env(env)
+    entry = Path(path or e.get(ENV_CONFIG) or DEFAULT_CONFIG).expanduser().resolve()
+    tree = read_yaml(entry)
+    controllers = tree.get("controllers")
+    names = [f"controllers.{k}" for k in controllers] if isinstance(controllers, Mapping) else []
+    for key in (*_PATH_KEYS, *names):          # the file's relative paths: against its folder
+        value = _get(tree, key)
+        if isinstance(value, str):
+            tree = _apply(tree, Override(key, value, str(entry)), entry.parent)
+    cfg = _build_all(tree, str(entry), origin_of={})
+    layered = [*env_overrides(e), *overrides]
+    if not layered:
+        return cfg
+    for ov in layered:
+        tree = _apply(tree, ov, Path.cwd())
+    return _build_all(tree, str(entry), origin_of={ov.key: ov.origin for ov in layered})
+
+
+def _build_all(tree: Mapping[str, Any], source: str, origin_of: Mapping[str, str]) -> ServiceConfig:
+    try:
+        return _build_tree(tree, source)
+    except ConfigError as exc:
+        for key, origin in origin_of.items():  # name the variable or option that brought the value
+            if exc.source == source and (exc.key == key or exc.key.startswith((key + ".", key + "["))):
+                raise ConfigError(origin, exc.key, exc.value, exc.allowed) from exc
+        raise
+
+
+def _build_tree(tree: Mapping[str, Any], source: str) -> ServiceConfig:
+    from daemon.loop import LoopConfig, SafetyConfig
+
+    sections = {k: tree.get(k) for k in ("loop", "safety", "service")}
+    head = build(_EntryFile, {k: v for k, v in tree.items() if k not in sections}, source=source)
+    loop = build(LoopConfig, sections["loop"], source=source, key="loop")
+    safety = build(SafetyConfig, sections["safety"], source=source, key="safety")
+    service = build(ServiceSection, sections["service"], source=source, key="service")
+    arm = build(ArmConfig, read_yaml(head.arm), source=head.arm)
+    driver_options = _driver_options(head.driver, arm, source)
+    controllers = _controllers(head.controllers, source)
+    sources = {"entry": source, "arm": head.arm, "driver_options": head.driver.options or "<defaults>",
+               **{f"controllers.{k}": v for k, v in head.controllers.items()}}
+    return ServiceConfig(arm, head.driver.name, driver_options, controllers, loop, safety, service, sources)
+
+
+def _driver_options(ref: DriverRef, arm: ArmConfig, source: str) -> dict[str, Any]:
+    """The driver's options file, checked now by building the (unopened) driver with them."""
+    from drivers.registry import DRIVERS, create_driver
+
+    if ref.name not in DRIVERS:
+        raise ConfigError(source, "driver.name", ref.name, f"one of the registered drivers: {', '.join(DRIVERS)}")
+    options = read_yaml(ref.options) if ref.options else {}
+    where = ref.options or source
+    try:
+        create_driver(ref.name, arm, options).close()    # construction does no I/O (drivers/base.py)
+    except ConfigError as exc:
+        raise ConfigError(where, exc.key, exc.value, exc.allowed) from exc
+    except ImportError as exc:
+        raise ConfigError(source, "driver.name", ref.name, f"the driver cannot be imported: {exc}") from exc
+    except ValueError as exc:
+        raise ConfigError(where, "", options, str(exc)) from exc
+    return options
+
+
+def _controllers(files: Mapping[str, str], source: str) -> "ControllersConfig":
+    from controller.factory import ControllersConfig
+
+    hints = get_type_hints(ControllersConfig)
+    known = [f.name for f in dataclasses.fields(ControllersConfig)]
+    parts = {}
+    for name, file in files.items():
+        if name not in known:
+            raise ConfigError(source, f"controllers.{name}", file, f"a controller name: {', '.join(known)}")
+        parts[name] = build(hints[name], read_yaml(file), source=file)
+    return ControllersConfig(**parts)
+
+
+# --------------------------------------------------------------------------- trajectories
+
+def shipped_trajectories() -> list[str]:
+    """Names of the trajectories shipped in ``config/trajectories``."""
+    return sorted(p.stem for p in shipped("trajectories").glob("*.yaml"))
+
+
+def trajectory_path(name_or_path: str | Path) -> Path:
+    """A shipped name (``"paper"``) or a file path, as a path.  Raises ConfigError for an unknown name."""
+    text = str(name_or_path)
+    if "/" in text or text.endswith((".yaml", ".yml")):
+        return Path(text).expanduser()
+    path = shipped(f"trajectories/{text}.yaml")
+    if not path.exists():
+        raise ConfigError("<trajectory>", "name", text,
+                          f"a shipped trajectory ({', '.join(shipped_trajectories())}) or a path to a YAML file")
+    return path
+
+
+def load_trajectory(name_or_path: str | Path, geometry: Geometry | None = None, *,
+                    arm: ArmConfig | None = None) -> "Trajectory":
+    """Read a trajectory file; with ``arm`` also validate every sample against its limits.
+
+    Raises:
+        ConfigError: the file is missing or malformed (naming the file and the key).
+        TrajectoryLimitError: (with ``arm``) a sample breaks a limit: segment, joint, time, limit.
+    """
+    path = trajectory_path(name_or_path)
+    return trajectory_from_mapping(read_yaml(path), source=str(path),
+                                   geometry=geometry or (arm.geometry if arm else None), arm=arm)
+
+
+def trajectory_from_mapping(data: Any, *, source: str = "<trajectory>", geometry: Geometry | None = None,
+                            arm: ArmConfig | None = None) -> "Trajectory":
+    """A trajectory from a parsed mapping (the ``run`` command's argument); validated when ``arm`` is given."""
+    from controller.trajectory import from_mapping, validate
+
+    traj = from_mapping(data, source=source, geometry=geometry or (arm.geometry if arm else None))
+    if arm is not None:
+        validate(traj, arm)
+    return traj

@@ -1,0 +1,23 @@
+# Deployment: the real arm through the CAN DAQ (drivers/daq_can.py, protocol v1 over
+# socketcan).  Under systemd (systemd/scorbotd.service) the socket is /run/scorbot/scorbotd.sock
+# and runs go to /var/lib/scorbot/runs.  Copy to /etc/scorbot/scorbotd.yaml and point the
+# includes at /opt/scorbot-dhp/config/... (docs/operations.md).  Relative paths: to this file.
+format: 1
+description: Scorbot-ER 4pc on the dSPACE-like CAN DAQ (scorbotcan0)
+arm: ../arm/scorbot-er4pc.yaml
+driver:
+  name: daq-can
+  options: ../drivers/daq-can.yaml          # set channel: scorbotcan0 (the udev rule's name)
+controllers:
+  pd: ../controllers/pd.yaml
+  dhp: ../controllers/dhp.yaml
+loop:
+  period_s: 0.01
+safety: {}
+service:
+  socket_path: null            # $RUNTIME_DIRECTORY/scorbotd.sock under systemd
+  socket_group: scorbot        # operators join this group (systemd/scorbotd.sysusers.conf)
+  socket_mode: "0660"
+  run_dir: null                # $STATE_DIRECTORY/runs under systemd
+  log_level: info
+  status_summary_interval_s: 60.0
