@@ -30,7 +30,8 @@ from controller.arm import ArmConfig, Geometry
 if TYPE_CHECKING:
     from controller.factory import ControllersConfig
     from controller.trajectory import Trajectory
-    from daemon.loop import LoopConfig, SafetyConfig
+    from daemon.loop import LoopConfig
+    from daemon.safety import SafetyConfig
 
 #: Environment variable -> entry-file key it overrides (the value is parsed as a YAML scalar).
 ENV_KEYS: dict[str, str] = {
@@ -268,7 +269,8 @@ def _build_all(tree: Mapping[str, Any], source: str, origin_of: Mapping[str, str
 
 
 def _build_tree(tree: Mapping[str, Any], source: str) -> ServiceConfig:
-    from daemon.loop import LoopConfig, SafetyConfig
+    from daemon.loop import LoopConfig
+    from daemon.safety import SafetyConfig
 
     sections = {k: tree.get(k) for k in ("loop", "safety", "service")}
     head = build(_EntryFile, {k: v for k, v in tree.items() if k not in sections}, source=source)

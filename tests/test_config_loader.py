@@ -1,0 +1,180 @@
+"""config.loader: shipped deployments load; each kind of bad config gives its named error;
+precedence command line > environment > file > defaults; trajectories by name or path."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from config.files import shipped
+from config.loader import (ServiceConfig, client_socket_path, default_run_dir, default_socket_path,
+                           env_overrides, load_service_config, load_trajectory, parse_set_option,
+                           shipped_trajectories)
+from config.schema import ConfigError
+from controller.trajectory import TrajectoryLimitError
+
+SERVICE_FILES = sorted(shipped("service").glob("*.yaml"))
+ENTRY = """\
+format: 1
+arm: {arm}
+driver: {{name: loopback, options: {opts}}}
+controllers: {{pd: {pd}}}
+loop: {{period_s: 0.01}}
+service: {{log_level: info}}
+"""
+
+
+def write_entry(tmp_path: Path, text: str | None = None, **subs: str) -> Path:
+    base = {"arm": str(shipped("arm/scorbot-er4pc.yaml")), "opts": str(shipped("drivers/loopback.yaml")),
+            "pd": str(shipped("controllers/pd.yaml"))}
+    base.update(subs)
+    path = tmp_path / "entry.yaml"
+    path.write_text((text or ENTRY).format(**base))
+    return path
+
+
+@pytest.mark.parametrize("path", SERVICE_FILES, ids=lambda p: p.name)
+def test_every_shipped_deployment_loads(path: Path) -> None:
+    cfg = load_service_config(path, env={})
+    assert isinstance(cfg, ServiceConfig)
+    assert cfg.driver == path.stem
+    assert cfg.service.socket_mode_bits == 0o660
+    assert cfg.snapshot()["driver"]["name"] == cfg.driver
+
+
+def test_shipped_trajectories_load_and_validate() -> None:
+    cfg = load_service_config(shipped("service/loopback.yaml"), env={})
+    assert "paper" in shipped_trajectories()
+    traj = load_trajectory("paper", arm=cfg.arm)
+    assert traj.name == "paper" and traj.duration_s == pytest.approx(45.0)
+
+
+def test_relative_paths_resolve_against_the_including_file(tmp_path: Path) -> None:
+    (tmp_path / "arms").mkdir()
+    (tmp_path / "arms" / "a.yaml").write_text(shipped("arm/scorbot-er4pc.yaml").read_text().replace(
+        "name: scorbot-er4pc", "name: my-arm"))
+    entry = write_entry(tmp_path, arm="arms/a.yaml")
+    elsewhere = tmp_path / "cwd"
+    elsewhere.mkdir()
+    with pytest.MonkeyPatch.context() as mp:
+        mp.chdir(elsewhere)
+        cfg = load_service_config(entry, env={})
+    assert cfg.arm.name == "my-arm"
+    assert cfg.sources["arm"] == str(tmp_path / "arms" / "a.yaml")
+
+
+@pytest.mark.parametrize("text, key, fragment", [
+    (ENTRY + "colour: red\n", "colour", "unknown key"),
+    (ENTRY.replace("period_s: 0.01", "period_s: fast"), "loop.period_s", "expected a number"),
+    (ENTRY.replace("period_s: 0.01", "period_s: -1.0"), "loop.period_s", "out of range"),
+    (ENTRY.replace("period_s: 0.01", "perod_s: 0.01"), "loop.perod_s", "unknown key"),
+    (ENTRY.replace("log_level: info", "log_level: loud"), "service.log_level", "one of"),
+    (ENTRY.replace("log_level: info", "socket_mode: rw-rw----"), "service", "octal"),
+    (ENTRY.replace("log_level: info", "max_clients: true"), "service.max_clients", "whole number"),
+    (ENTRY.replace("name: loopback", "name: telepathy"), "driver.name", "registered drivers"),
+    (ENTRY.replace("{pd: {pd}}", "{lqr: {pd}}"), "controllers.lqr", "a controller name"),
+    (ENTRY.replace("format: 1", "format: 2"), "format", "one of 1"),
+])
+def test_each_bad_entry_names_file_key_and_rule(tmp_path: Path, text: str, key: str, fragment: str) -> None:
+    entry = write_entry(tmp_path, text)
+    with pytest.raises(ConfigError) as info:
+        load_service_config(entry, env={})
+    assert info.value.source == str(entry)
+    assert info.value.key == key
+    assert fragment in info.value.allowed
+    assert str(entry) in str(info.value)
+
+
+def test_errors_in_included_files_name_those_files(tmp_path: Path) -> None:
+    bad_arm = tmp_path / "arm.yaml"
+    bad_arm.write_text("geometry: {l2_m: -1.0}\n")
+    with pytest.raises(ConfigError) as info:
+        load_service_config(write_entry(tmp_path, arm=str(bad_arm)), env={})
+    assert (info.value.source, info.value.key) == (str(bad_arm), "geometry.l2_m")
+
+    bad_opts = tmp_path / "opts.yaml"
+    bad_opts.write_text("report_velocty: true\n")
+    with pytest.raises(ConfigError) as info:
+        load_service_config(write_entry(tmp_path, opts=str(bad_opts)), env={})
+    assert info.value.source == str(bad_opts) and "report_velocty" in info.value.key
+
+    bad_pd = tmp_path / "pd.yaml"
+    bad_pd.write_text("gains: {k_d: [1.0, 1.0]}\n")
+    with pytest.raises(ConfigError) as info:
+        load_service_config(write_entry(tmp_path, pd=str(bad_pd)), env={})
+    assert (info.value.source, info.value.key) == (str(bad_pd), "gains.k_d")
+
+
+def test_missing_and_broken_files_are_config_errors(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_service_config(tmp_path / "nope.yaml", env={})
+    with pytest.raises(ConfigError) as info:
+        load_service_config(write_entry(tmp_path, arm=str(tmp_path / "gone.yaml")), env={})
+    assert info.value.source == str(tmp_path / "gone.yaml")
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("loop: [unclosed\n")
+    with pytest.raises(ConfigError, match="invalid YAML"):
+        load_service_config(broken, env={})
+
+
+def test_precedence_cli_over_env_over_file_over_defaults(tmp_path: Path) -> None:
+    entry = write_entry(tmp_path, ENTRY.replace("service: {{log_level: info}}",
+                                                "service: {{log_level: warning, run_dir: file-runs}}"))
+    cfg = load_service_config(entry, env={})
+    assert cfg.service.log_level == "warning"                      # file over default
+    assert cfg.service.run_dir == str(tmp_path / "file-runs")      # relative to the file
+    assert cfg.service.max_clients == 16                           # default
+    env = {"SCORBOT_LOG_LEVEL": "debug", "SCORBOT_PERIOD_S": "0.02", "SCORBOT_SOCKET": "/tmp/e.sock"}
+    cfg = load_service_config(entry, env=env)
+    assert (cfg.service.log_level, cfg.loop.period_s, cfg.service.socket_path) == ("debug", 0.02, "/tmp/e.sock")
+    cli = [parse_set_option("loop.period_s=0.005"), parse_set_option("service.log_level=error")]
+    cfg = load_service_config(entry, cli, env=env)
+    assert (cfg.service.log_level, cfg.loop.period_s) == ("error", 0.005)
+    assert cfg.service.socket_path == "/tmp/e.sock"                # env still beats the file
+
+
+def test_config_file_from_the_environment(tmp_path: Path) -> None:
+    entry = write_entry(tmp_path, ENTRY.replace("log_level: info", "log_level: error"))
+    assert load_service_config(None, env={"SCORBOT_CONFIG": str(entry)}).service.log_level == "error"
+
+
+def test_bad_override_names_the_variable_or_option(tmp_path: Path) -> None:
+    entry = write_entry(tmp_path)
+    with pytest.raises(ConfigError) as info:
+        load_service_config(entry, env={"SCORBOT_PERIOD_S": "soon"})
+    assert info.value.source == "environment variable SCORBOT_PERIOD_S" and info.value.key == "loop.period_s"
+    with pytest.raises(ConfigError) as info:
+        load_service_config(entry, [parse_set_option("service.max_clients=0")], env={})
+    assert info.value.source == "command line --set service.max_clients"
+    with pytest.raises(ConfigError, match="KEY=VALUE"):
+        parse_set_option("no equals sign")
+
+
+def test_env_overrides_only_for_set_variables() -> None:
+    assert env_overrides({"SCORBOT_SOCKET": "", "HOME": "/root"}) == []
+    [ov] = env_overrides({"SCORBOT_RUN_DIR": "/srv/runs"})
+    assert (ov.key, ov.value) == ("service.run_dir", "/srv/runs")
+
+
+def test_default_locations() -> None:
+    assert default_socket_path({"RUNTIME_DIRECTORY": "/run/scorbot"}) == Path("/run/scorbot/scorbotd.sock")
+    assert default_run_dir({"STATE_DIRECTORY": "/var/lib/scorbot"}) == Path("/var/lib/scorbot/runs")
+    assert client_socket_path({"SCORBOT_SOCKET": "/x/y.sock"}) == Path("/x/y.sock")
+
+
+def test_trajectory_errors_name_the_file_or_the_limit(tmp_path: Path) -> None:
+    cfg = load_service_config(shipped("service/loopback.yaml"), env={})
+    with pytest.raises(ConfigError, match="paper"):
+        load_trajectory("no-such-name", arm=cfg.arm)
+    bad = tmp_path / "t.yaml"
+    bad.write_text("name: t\npoints: {A: [0, 0.4, -0.9]}\nstart: B\ncycle: [{hold_s: 1}]\n")
+    with pytest.raises(ConfigError) as info:
+        load_trajectory(bad, arm=cfg.arm)
+    assert (info.value.source, info.value.key) == (str(bad), "start")
+    fast = tmp_path / "fast.yaml"
+    fast.write_text("name: fast\npoints: {A: [0, 0.4, -0.9], B: [2.0, 0.4, -0.9]}\nstart: A\n"
+                    "cycle: [{move_to: B, duration_s: 1.0}]\n")
+    with pytest.raises(TrajectoryLimitError) as limit:
+        load_trajectory(fast, arm=cfg.arm)
+    assert limit.value.joint == 1 and "move A->B" in limit.value.segment
+    assert load_trajectory(fast).name == "fast"          # without an arm: parsed, not validated
