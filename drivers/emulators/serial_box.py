@@ -233,14 +233,19 @@ class EmulatorHandle:
     def __init__(self, sim: SimArm, options: BoxEmulatorOptions) -> None:
         self.sim = sim
         master, slave = os.openpty()
-        tty.setraw(slave)  # no echo, no line editing, no CR/LF mapping: a byte pipe
         self._fds = [master, slave]  # the slave stays open so the master never sees EIO
-        self.device_path = os.ttyname(slave)
-        wake_r, wake_w = os.pipe()
-        os.set_blocking(wake_r, False)
-        self._fds += [wake_r, wake_w]
+        try:
+            tty.setraw(slave)  # no echo, no line editing, no CR/LF mapping: a byte pipe
+            self.device_path = os.ttyname(slave)
+            wake_r, wake_w = os.pipe()
+            self._fds += [wake_r, wake_w]
+            os.set_blocking(wake_r, False)
+            self.emulator = SerialBoxEmulator(sim, master, options)
+        except BaseException:
+            for fd in self._fds:
+                os.close(fd)
+            raise
         self._wake_w = wake_w
-        self.emulator = SerialBoxEmulator(sim, master, options)
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, args=(wake_r,), name="serial-box-emulator",
