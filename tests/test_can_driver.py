@@ -3,8 +3,12 @@ test), the node's protocol logic on its own (deterministic, no bus), and the con
 
 Nothing here asserts a duration: effects are polled for with generous deadlines."""
 import math
+import signal
+import subprocess
+import sys
 import threading
 import time
+from pathlib import Path
 
 import can
 import pytest
@@ -493,3 +497,41 @@ def test_console_script_bad_arguments(argv, words, capsys):
 def test_console_script_bad_arm_file(tmp_path, capsys):
     assert can_daq.main(["--interface", "virtual", "--arm", str(tmp_path / "missing.yaml")]) == 2
     assert "missing.yaml" in capsys.readouterr().err
+
+
+def test_importing_the_can_modules_does_not_import_python_can():
+    code = ("import sys, drivers.can_codec, drivers.daq_can, drivers.emulators.can_daq; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'can'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_the_registry_builds_the_driver():
+    from drivers.registry import create_driver
+
+    driver = create_driver("daq-can", ARM, {"node_id": 5})
+    assert isinstance(driver, DaqCanDriver) and driver.options.node_id == 5 and not driver.is_open
+
+
+def _console_script():
+    path = Path(sys.executable).parent / "scorbot-daq-emulator"
+    if not path.exists():
+        pytest.skip("the console script is not installed in this environment")
+    return str(path)
+
+
+def test_installed_console_script_help_and_clean_stop_on_sigterm(channel):
+    script = _console_script()
+    done = subprocess.run([script, "--help"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "--interface" in done.stdout
+    proc = subprocess.Popen([script, "--interface", "virtual", "--channel", channel],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert "node 1 on virtual:" in proc.stderr.readline()  # running
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=30) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
