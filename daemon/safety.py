@@ -158,7 +158,7 @@ class SafetyConfig:
     Joint-wise tuples are (base, shoulder, elbow).
     """
 
-    following_error_floor_rad: Vec3 = spec((0.25, 0.25, 0.25), gt=0.0, le=1.0,
+    following_error_floor_rad: Vec3 = spec((0.3, 0.3, 0.3), gt=0.0, le=1.0,
                                            doc="following-error limit at standstill (LinuxCNC min_ferror)")
     following_error_gain_s: Vec3 = spec((1.5, 1.5, 1.5), ge=0.0, le=10.0,
                                         doc="growth of the following-error limit per |q'_d| [s]: limit = floor + gain |q'_d|")
@@ -177,11 +177,13 @@ class SafetyConfig:
     stop_settle_s: float = spec(0.2, ge=0.0, le=10.0, doc="hold after the braking profile before the stop counts as done")
     soft_limit_margin_rad: float = spec(0.01, ge=0.0, le=0.5,
                                         doc="beyond a soft limit by more than this while moving outward is a fault")
+    hard_limit_margin_rad: float = spec(0.02, ge=0.0, le=0.5,
+                                        doc="a homed joint reading beyond its mechanical span by more than this is a fault")
     switch_check_margin_rad: float = spec(0.05, ge=0.0, le=1.0,
                                           doc="a homed joint's switch may close only this close to its expected span")
     approach_speed_fraction: float = spec(0.3, gt=0.0, le=1.0,
                                           doc="approach move to the trajectory start: fraction of v_max and a_max")
-    approach_tolerance_rad: float = spec(0.05, gt=0.0, le=1.0,
+    approach_tolerance_rad: float = spec(0.15, gt=0.0, le=1.0,
                                          doc="the arm must be this close to the start when tracking begins")
     stale_trajectory_timeout_s: float = spec(2.0, gt=0.0, le=60.0,
                                              doc="after the approach's planned end, the arm may stay away from the start this "

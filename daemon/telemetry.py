@@ -284,6 +284,11 @@ class TelemetryWriter:
             _write_json(run_dir / "header.json", full_header)
         return Session(self, run_dir, full_header, k, m, self.chunk_cycles, self.pool_chunks, keep, block_when_full)
 
+    def discard(self, session: Session) -> None:
+        """Drop a session that never recorded (its request was refused): its directory goes."""
+        session.finished = True
+        self.submit(("discard", session))
+
     def _run(self) -> None:
         while True:
             job = self._q.get()
@@ -296,13 +301,18 @@ class TelemetryWriter:
             kind, session = job[0], job[1]
             if kind == "chunk":
                 session._write_chunk(job[2], job[3], job[4])
+            elif kind == "discard":
+                if session.run_dir is not None:
+                    for f in session.run_dir.iterdir():
+                        f.unlink()
+                    session.run_dir.rmdir()
             else:
                 session._write_result(job[2])
         except Exception as exc:  # a full disk must never stop the loop; report it instead
             self.errors.append(f"telemetry writer: {type(exc).__name__}: {exc}")
             if job[0] == "chunk":
                 job[1].buffer_returned(job[2])
-            else:
+            elif job[0] == "result":
                 job[1].result = {"error": str(exc), **job[2]}
         finally:
             with self._idle:

@@ -1,0 +1,885 @@
+"""The control loop: the only one, on a real or a simulated clock.
+
+One cycle (:meth:`ControlLoop.run_cycle`):
+
+    wait for the deadline -> read the driver -> sanity checks (finite, encoder jump and freeze)
+    -> watchdogs (e-stop input, device faults, switches, hard limits, overruns) -> operator
+    requests -> state machine -> reference and controller -> limit chain -> write
+    -> resolve the requests' futures... (before the write) -> publish the status snapshot
+    -> record telemetry
+
+Nothing in the cycle waits on a client, the disk or a log writer: requests are prepared in the
+caller's thread (:meth:`ControlLoop.submit` builds the controller and the telemetry session),
+telemetry rows go into preallocated buffers drained by a writer thread, and the status is a
+frozen snapshot published by one reference assignment.
+
+Which law drives the arm: the PD law (controller/pd.py, with the controller's model) holds and
+brakes in ENABLED, HOMING, STOPPING and during the approach to a trajectory's start; the chosen
+tracking controller (built fresh, zero weights) runs the trajectory itself (phase 2).
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import gc
+import math
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from config.schema import spec, to_plain
+from controller import plant_model
+from controller.arm import ArmConfig
+from controller.base import ControlOutput, ControllerError, Reference, TrackingController
+from controller.factory import ControllersConfig, make_controller
+from controller.trajectory import Trajectory, point_to_point
+from daemon.clock import Clock, Tick
+from daemon.homing import HomingSequence
+from daemon.limits import LimitChain
+from daemon.motion import BrakingProfile, HoldProfile, Profile, reference_at
+from daemon.operator import (REQUEST_KINDS, FaultRecord, LoopStats, OperatorReply, OperatorRequest, RunInfo,
+                             RunResult, StatusSnapshot)
+from daemon.realtime import apply_realtime
+from daemon.safety import FAULTS, LATCHED, POWERED, Event, SafetyConfig, SafetyMachine, State
+from daemon.telemetry import (PHASE_APPROACH, PHASE_HOLD, PHASE_HOMING, PHASE_STOPPING, PHASE_TRAJECTORY, Session,
+                              TelemetryWriter)
+from daemon.velocity import VelocityEstimator
+from drivers.base import SAFE_COMMAND, Command, Driver, Feedback
+
+Vec3 = tuple[float, float, float]
+_ZERO3: Vec3 = (0.0, 0.0, 0.0)
+_NAN3: Vec3 = (math.nan, math.nan, math.nan)
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """Timing, real-time settings, telemetry sizes and the controller's model of the plant."""
+
+    period_s: float = spec(0.01, ge=0.0002, le=0.1, doc="cycle period [s] (the controllers' h)")
+    overrun_fault_count: int = spec(20, ge=1, le=100000,
+                                    doc="consecutive cycles that missed their deadline or overran before a category-1 fault")
+    gc_freeze: bool = spec(True, doc="freeze and disable Python's GC while powered; collect while DISABLED")
+    realtime_priority: int | None = spec(None, ge=1, le=99, doc="SCHED_FIFO priority of the loop thread (None: default)")
+    cpu_affinity: tuple[int, ...] | None = spec(None, ge=0, doc="CPUs the loop thread may use (None: all)")
+    lock_memory: bool = spec(False, doc="mlockall the process (no page faults in a cycle)")
+    telemetry_chunk_cycles: int = spec(1000, ge=10, le=1_000_000, doc="records per telemetry chunk file")
+    telemetry_buffer_cycles: int = spec(10000, ge=20, le=10_000_000, doc="records held in memory for the writer")
+    seed: int = spec(0, ge=0, doc="seed of the controllers' random input weights")
+    model_param_scale: float = spec(1.0, gt=0.0, le=10.0,
+                                    doc="the controller's plant model = nominal parameters times this (1.2: realism)")
+    velocity_filter_hz: float = spec(0.0, ge=0.0, le=5000.0,
+                                     doc="low-pass cutoff of the differentiated velocity (0: plain difference)")
+    stats_window_cycles: int = spec(1024, ge=16, le=1_000_000, doc="recent cycles the timing statistics cover")
+
+
+@dataclass
+class _Pending:
+    request: OperatorRequest
+    future: concurrent.futures.Future
+    controller: TrackingController | None = None
+    session: Session | None = None
+
+
+class _Timing:
+    """Rings of recent lateness and execution times; statistics recomputed every few cycles."""
+
+    def __init__(self, n: int) -> None:
+        self.lateness = np.zeros(n)
+        self.exec = np.zeros(n)
+        self.n = 0
+        self.missed = 0
+        self.overruns = 0
+        self.consecutive_bad = 0
+        self.stats = LoopStats()
+
+    def add(self, lateness_s: float, exec_s: float, missed: int, period_s: float) -> None:
+        i = self.n % len(self.lateness)
+        self.lateness[i] = lateness_s
+        self.exec[i] = exec_s
+        self.n += 1
+        self.missed += missed
+        over = exec_s > period_s
+        self.overruns += over
+        self.consecutive_bad = self.consecutive_bad + 1 if (missed or over) else 0
+
+    def refresh(self) -> LoopStats:
+        m = min(self.n, len(self.lateness))
+        if m:
+            lp = np.percentile(self.lateness[:m], [50, 99])
+            ep = np.percentile(self.exec[:m], [50, 99])
+            self.stats = LoopStats(float(lp[0]), float(lp[1]), float(self.lateness[:m].max()),
+                                   float(ep[0]), float(ep[1]), float(self.exec[:m].max()), self.missed, self.overruns)
+        return self.stats
+
+
+class ControlLoop:
+    """The daemon's control loop.  See the module docstring; the API is docs/architecture.md's.
+
+    Args:
+        arm: the arm's static description.
+        driver: the device (opened by :meth:`open`); given ``clock.now`` as its clock by the caller.
+        controllers: the settings of every controller (PD for holding, the tracking ones).
+        loop: timing, telemetry, model scale, seed.
+        safety: thresholds of checks, stops and homing.
+        clock: :class:`~daemon.clock.RealClock` (service) or :class:`~daemon.clock.SimClock`.
+        run_root: where run directories go (None: no files).
+        config_snapshot: the whole config as plain data, copied into every run's header.json.
+        keep_telemetry: also keep every session's records in memory (``last_session``);
+            ``scorbotctl simulate`` uses it, the service does not.
+    """
+
+    def __init__(self, *, arm: ArmConfig, driver: Driver, controllers: ControllersConfig, loop: LoopConfig,
+                 safety: SafetyConfig, clock: Clock, run_root: Path | None,
+                 config_snapshot: dict | None = None, keep_telemetry: bool = False) -> None:
+        if abs(clock.period_s - loop.period_s) > 1e-12:
+            raise ValueError(f"clock period {clock.period_s} s differs from loop.period_s {loop.period_s} s")
+        self.arm, self.driver, self.controllers = arm, driver, controllers
+        self.config, self.safety, self.clock = loop, safety, clock
+        self.h = loop.period_s
+        self.config_snapshot = config_snapshot if config_snapshot is not None else {
+            "arm": to_plain(arm), "controllers": to_plain(controllers), "loop": to_plain(loop),
+            "safety": to_plain(safety), "driver": driver.name}
+        self.keep_telemetry = keep_telemetry
+        self.model = plant_model.nominal_params(arm.plant_variant).scaled(loop.model_param_scale)
+        self._holder = make_controller("pd", controllers, self.model, loop.seed)
+        self._limits = LimitChain(arm.limits, safety, driver.u_limit)
+        self._velocity = VelocityEstimator(self.h, loop.velocity_filter_hz)
+        self._machine = SafetyMachine()
+        self._writer = TelemetryWriter(run_root, loop.telemetry_chunk_cycles, loop.telemetry_buffer_cycles)
+        self._requests: queue.SimpleQueue[_Pending] = queue.SimpleQueue()
+        self._timing = _Timing(loop.stats_window_cycles)
+        self._shutdown = threading.Event()
+        self._finished = False
+        self.realtime_warnings: list[str] = []
+        self.writer_errors = self._writer.errors
+        self._cycle = 0
+        self._opened = False
+        # measurement
+        self._offset = np.zeros(3)
+        self._homed = [False, False, False]
+        self._q = np.zeros(3)
+        self._qd = np.zeros(3)
+        self._fb: Feedback | None = None
+        self._read_error: str | None = None
+        self._prev_q_raw: np.ndarray | None = None
+        self._prev_counts: tuple[int, int, int] | None = None
+        self._prev_time: float | None = None
+        self._prev_dev_time: float | None = None
+        self._freeze_cycles = [0, 0, 0]
+        self._u_written = np.zeros(3)
+        self._estop_sent = False
+        self._cycle_since_enable = 0
+        # activity
+        self._profile: Profile = HoldProfile(np.zeros(3))
+        self._t_profile = 0.0
+        self._homing: HomingSequence | None = None
+        self._trajectory: Trajectory | None = None
+        self._tracker: TrackingController | None = None
+        self._phase = PHASE_HOLD
+        self._t_traj0 = 0.0
+        self._approach_end = 0.0
+        self._payload = False
+        self._session: Session | None = None
+        self._ending: list[tuple[Session, dict[str, Any]]] = []
+        self._activity: tuple[str, str] | None = None
+        self._pending_reset: _Pending | None = None
+        self._end_reason = ""
+        self._last_result: RunResult | None = None
+        self._last_result_session: Session | None = None
+        self.last_session: Session | None = None
+        self._gc_frozen = False
+        self._status = self._snapshot(None, _ZERO3, _ZERO3, _ZERO3, progress=0.0)
+
+    # ------------------------------------------------------------------ public API
+    @property
+    def cycle_count(self) -> int:
+        """Cycles run so far (the service's systemd watchdog checks that it advances)."""
+        return self._cycle
+
+    @property
+    def state(self) -> State:
+        return self._machine.state
+
+    def open(self) -> None:
+        """Open the driver (outputs off) and start the telemetry writer.
+
+        Raises:
+            OSError, TimeoutError: the driver cannot connect.
+        """
+        if self._opened:
+            return
+        self.driver.open()
+        self._writer.start()
+        self._opened = True
+
+    def close(self) -> None:
+        """Outputs off (best effort), end any recording, close the driver, stop the writer.  Idempotent."""
+        if not self._opened:
+            return
+        try:
+            self.driver.write(SAFE_COMMAND)
+        except (OSError, TimeoutError, ValueError):
+            pass  # the link is gone; the device's own watchdog zeroes its outputs
+        self._end_session("shutdown")
+        self._finish_ending()
+        self.driver.close()
+        self._writer.stop()
+        self._release_gc()
+        self._opened = False
+        while True:   # nobody will take these any more: answer them
+            try:
+                p = self._requests.get_nowait()
+            except queue.Empty:
+                break
+            self._resolve(p, OperatorReply.refused("the daemon is shutting down"))
+
+    def submit(self, request: OperatorRequest) -> concurrent.futures.Future:
+        """Queue a request for the next cycle (thread-safe).  A "run" or "home" request is
+        prepared here, in the caller's thread: the tracking controller is built and the run
+        directory created.  Bad requests are answered at once with code "bad_request"."""
+        fut: concurrent.futures.Future = concurrent.futures.Future()
+        pending = _Pending(request, fut)
+        if request.kind not in REQUEST_KINDS:
+            fut.set_result(OperatorReply.bad_request(f"unknown request kind {request.kind!r}; "
+                                                     f"one of {', '.join(REQUEST_KINDS)}"))
+            return fut
+        if self._shutdown.is_set() or self._finished:
+            fut.set_result(OperatorReply.refused("the daemon is shutting down"))
+            return fut
+        try:
+            if request.kind == "run":
+                if not isinstance(request.trajectory, Trajectory):
+                    fut.set_result(OperatorReply.bad_request("run needs a trajectory"))
+                    return fut
+                name = request.controller or "dhp"
+                try:
+                    pending.controller = make_controller(name, self.controllers, self.model, self.config.seed)
+                except ValueError as exc:
+                    fut.set_result(OperatorReply.bad_request(str(exc)))
+                    return fut
+                pending.session = self._begin_session(request.trajectory.name, name, pending.controller)
+            elif request.kind == "home":
+                pending.session = self._begin_session("homing", "pd", self._holder)
+        except OSError as exc:
+            fut.set_result(OperatorReply.internal(f"cannot create the run directory: {exc}"))
+            return fut
+        self._requests.put(pending)
+        return fut
+
+    def status(self) -> StatusSnapshot:
+        """The snapshot published at the end of the last cycle."""
+        return self._status
+
+    def request_shutdown(self) -> None:
+        """Thread-safe: controlled stop, outputs zero, telemetry flushed, then :meth:`run` returns."""
+        self._shutdown.set()
+
+    @property
+    def finished(self) -> bool:
+        """True once a requested shutdown has completed (outputs zero, telemetry flushed)."""
+        return self._finished
+
+    def run(self, until: Callable[[], bool] | None = None) -> None:
+        """Run cycles on the clock until a shutdown completes or ``until()`` is true.  Applies the
+        real-time settings first when the clock really sleeps (warnings in ``realtime_warnings``)."""
+        if self.clock.sleeps:
+            self.realtime_warnings = apply_realtime(self.config.realtime_priority, self.config.cpu_affinity,
+                                                    self.config.lock_memory)
+        while not self._finished:
+            self.run_cycle()
+            if until is not None and until():
+                break
+
+    def drain_telemetry(self, timeout_s: float = 30.0) -> bool:
+        """Wait until the writer has written everything queued (tests, simulate)."""
+        return self._writer.drain(timeout_s)
+
+    # ------------------------------------------------------------------ the cycle
+    def run_cycle(self) -> None:
+        """One cycle.  Never raises for device, controller or request trouble: those become
+        faults or replies."""
+        if not self._opened:
+            raise RuntimeError("ControlLoop.open() must be called before run_cycle()")
+        if self._finished:
+            return
+        tick = self.clock.wait_next()
+        t_start = time.perf_counter()
+        now = self.clock.now()
+        self._cycle += 1
+        replies: list[tuple[_Pending, OperatorReply]] = []
+
+        self._read(now)
+        self._checks(now)
+        if self._pending_reset is not None:
+            replies.append((self._pending_reset, self._finish_reset(now)))
+            self._pending_reset = None
+        self._take_requests(now, replies)
+        if self._shutdown.is_set():
+            self._shutdown_step(now)
+        out, ref, u_ctrl, u = self._control(now)
+        command = self._command(u)
+        for p, reply in replies:
+            self._resolve(p, reply)
+        self._write(command, now)
+        shutting_down = self._shutdown.is_set() and self._machine.state not in POWERED
+        if shutting_down:
+            self._end_session("shutdown")
+        exec_s = time.perf_counter() - t_start
+        self._timing.add(tick.lateness_s, exec_s, tick.missed, self.h)
+        self._check_overruns(now)
+        if self._cycle % 64 == 1:
+            self._timing.refresh()
+        self._publish(out, now)
+        self._record(now, ref, out, u_ctrl, u, tick, exec_s)
+        self._finish_ending()
+        if shutting_down:
+            self._writer.drain(60.0)
+            self._finished = True
+        self._update_gc()
+
+    # ------------------------------------------------------------------ read and checks
+    def _read(self, now: float) -> None:
+        try:
+            fb = self.driver.read()
+        except TimeoutError as exc:
+            self._fb, self._read_error = None, f"driver timeout: {exc}"
+            self._fault("driver_timeout", str(exc) or "no reply", now)
+            return
+        except (OSError, ValueError) as exc:
+            self._fb, self._read_error = None, f"driver link: {exc}"
+            self._fault("driver_io", f"{type(exc).__name__}: {exc}", now)
+            return
+        self._fb, self._read_error = fb, None
+        q_raw = np.asarray(fb.q_rad, dtype=float)
+        if not np.isfinite(q_raw).all():
+            j = int(np.flatnonzero(~np.isfinite(q_raw))[0]) + 1
+            self._fault("nonfinite_feedback", f"joint {j} angle {q_raw[j - 1]!r}", now, joint=j)
+            return
+        if fb.referenced and not all(self._homed):
+            self._homed = [True, True, True]
+            self._offset = np.zeros(3)
+        dt = now - self._prev_time if self._prev_time is not None else self.h
+        if self._prev_dev_time is not None:
+            ddev = fb.device_time_s - self._prev_dev_time
+            if 0.0 < ddev < 10.0 * self.h:
+                dt = ddev
+        self._jump_check(q_raw, max(dt, self.h), now)
+        self._freeze_check(fb, now)
+        self._prev_q_raw, self._prev_counts = q_raw, fb.counts
+        self._prev_time, self._prev_dev_time = now, fb.device_time_s
+        self._q = q_raw + self._offset
+        self._qd = self._velocity.update(self._q, fb.qd_rad_s, dt)
+        if not np.isfinite(self._qd).all():
+            self._fault("nonfinite_feedback", "velocity not finite", now)
+            self._qd = np.zeros(3)
+
+    def _jump_check(self, q_raw: np.ndarray, dt: float, now: float) -> None:
+        if self._prev_q_raw is None:
+            return
+        lim = self.arm.limits
+        for j in range(3):
+            if math.isnan(self._prev_q_raw[j]):
+                continue
+            allowed = self.safety.encoder_jump_factor * lim.v_max_rad_s[j] * dt + self.safety.encoder_jump_floor_rad
+            step = abs(q_raw[j] - self._prev_q_raw[j])
+            if step > allowed:
+                self._fault("encoder_jump", f"joint {j + 1} moved {step:.4g} rad in one cycle "
+                                            f"(at most {allowed:.4g} rad possible)", now, joint=j + 1)
+
+    def _freeze_check(self, fb: Feedback, now: float) -> None:
+        if self._prev_counts is None or self._machine.state not in POWERED:
+            self._freeze_cycles = [0, 0, 0]
+            return
+        g = plant_model.gravity(self.model, self._q)
+        for j in range(3):
+            pushing = abs(self._u_written[j] - g[j]) > self.safety.encoder_freeze_u
+            if pushing and fb.counts[j] == self._prev_counts[j]:
+                self._freeze_cycles[j] += 1
+                if self._freeze_cycles[j] >= self.safety.encoder_freeze_cycles:
+                    self._fault("encoder_freeze", f"joint {j + 1}: |u - G| > {self.safety.encoder_freeze_u:g} "
+                                                  f"for {self._freeze_cycles[j]} cycles without a count",
+                                now, joint=j + 1)
+            else:
+                self._freeze_cycles[j] = 0
+
+    def _checks(self, now: float) -> None:
+        fb = self._fb
+        if fb is None:
+            return
+        if fb.estop_input:
+            self._fault("estop_input", "the EMERGENCY button chain is open", now)
+        dev = set(fb.faults)
+        if "estop" in dev and self._machine.state is not State.ESTOP:
+            self._fault("estop_input", "the device latched its emergency stop", now)
+        dev.discard("estop")
+        if dev:
+            self._fault("device_fault", "device latched: " + ", ".join(sorted(dev)), now)
+        if self._machine.state in POWERED and not all(fb.enabled) and self._cycle_since_enable >= 2:
+            # Powered by us but not by the device (it refused or dropped the enable).
+            self._fault("device_fault", "the device does not report its axes enabled", now)
+        for msg, kind, j in self._position_checks(fb):
+            self._fault(kind, msg, now, joint=j)
+
+    def _position_checks(self, fb: Feedback) -> list[tuple[str, str, int]]:
+        """Switch and hard-limit consistency of homed joints."""
+        out = []
+        h, lim, sf = self.arm.homing, self.arm.limits, self.safety
+        for j in range(3):
+            if not self._homed[j]:
+                continue
+            q = self._q[j]
+            if q < lim.hard_min_rad[j] - sf.hard_limit_margin_rad or q > lim.hard_max_rad[j] + sf.hard_limit_margin_rad:
+                out.append((f"joint {j + 1} reads {q:.4f} rad, beyond its span "
+                            f"[{lim.hard_min_rad[j]:.4f}, {lim.hard_max_rad[j]:.4f}] rad", "hard_limit", j + 1))
+            if fb.home_switch[j]:
+                lo = min(h.switch_edge_rad[j], h.switch_edge_rad[j] + h.search_direction[j] * h.switch_width_rad[j])
+                hi = lo + h.switch_width_rad[j]
+                if q < lo - sf.switch_check_margin_rad or q > hi + sf.switch_check_margin_rad:
+                    out.append((f"joint {j + 1} home switch closed at {q:.4f} rad; it closes only over "
+                                f"[{lo:.4f}, {hi:.4f}] rad", "home_switch", j + 1))
+        return out
+
+    def _check_overruns(self, now: float) -> None:
+        n = self._timing.consecutive_bad
+        if n >= self.config.overrun_fault_count and self._machine.state in POWERED:
+            self._fault("overruns", f"{n} consecutive cycles missed their deadline or overran "
+                                    f"the {self.h * 1e3:g} ms period", now)
+
+    def _reset_causes(self) -> tuple[str, ...]:
+        """Descriptions of latched causes still present (RESET is refused while any is)."""
+        fb = self._fb
+        if fb is None:
+            return (self._read_error or "no reply from the device",)
+        causes = []
+        if fb.estop_input:
+            causes.append("the EMERGENCY button is still pressed: release it")
+        if fb.faults:
+            causes.append("the device still latches " + ", ".join(sorted(fb.faults)))
+        causes.extend(msg for msg, _, _ in self._position_checks(fb))
+        return tuple(causes)
+
+    # ------------------------------------------------------------------ faults and transitions
+    def _fault(self, kind: str, cause: str, now: float, joint: int | None = None) -> None:
+        spec_ = FAULTS[kind]
+        if self._machine.state in LATCHED and any(f.kind == kind and f.joint == joint for f in self._machine.faults):
+            return
+        before = self._machine.state
+        record = FaultRecord(now, self._cycle, kind, spec_.category, cause, joint)
+        tr = self._machine.latch(record)
+        if kind in ("encoder_jump", "encoder_freeze", "home_switch", "hard_limit", "driver_io") and not (
+                self._fb is not None and self._fb.referenced):
+            # The encoder's zero can no longer be trusted.
+            for j in ([joint - 1] if joint else range(3)):
+                self._homed[j] = False
+        if tr.after is State.STOPPING and before is not State.STOPPING:
+            self._enter_stopping(now)
+        elif tr.after in LATCHED and before not in LATCHED:
+            self._estop_sent = False
+            self._end_session(f"fault: {kind}" if tr.after is State.FAULT else f"estop: {kind}")
+
+    def _enter_enabled(self, now: float, hold_q: np.ndarray | None = None) -> None:
+        q = self._q.copy() if hold_q is None else hold_q
+        self._set_profile(HoldProfile(q), now)
+        self._phase = PHASE_HOLD
+        self._homing = None
+
+    def _enter_stopping(self, now: float) -> None:
+        self._set_profile(BrakingProfile(self._q, self._qd, self.arm.limits,
+                                         self.safety.stop_deceleration_fraction), now)
+        self._phase = PHASE_STOPPING
+        self._homing = None
+
+    def _set_profile(self, profile: Profile, now: float) -> None:
+        self._profile, self._t_profile = profile, now
+
+    def _stop(self, reason: str, now: float) -> None:
+        tr = self._machine.handle(Event.STOP2, reason=reason)
+        if tr.accepted and tr.before is not State.STOPPING:
+            self._end_reason = reason
+            self._enter_stopping(now)
+
+    # ------------------------------------------------------------------ requests
+    def _take_requests(self, now: float, replies: list[tuple[_Pending, OperatorReply]]) -> None:
+        while True:
+            try:
+                p = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                reply = self._handle(p, now)
+            except Exception as exc:  # a bug must not stop the loop: answer and keep the arm safe
+                reply = OperatorReply.internal(f"{type(exc).__name__}: {exc}")
+            if reply is None:
+                continue                 # answered in a later cycle (reset)
+            if not reply.ok and p.session is not None:
+                self._writer.discard(p.session)
+            replies.append((p, reply))
+
+    def _handle(self, p: _Pending, now: float) -> OperatorReply | None:
+        kind = p.request.kind
+        m = self._machine
+        if kind == "reset":
+            if m.state not in LATCHED:
+                return OperatorReply.refused(m.refusal(Event.RESET, tuple(self._homed)))
+            try:
+                self.driver.clear_faults()
+            except (OSError, TimeoutError, ValueError) as exc:
+                return OperatorReply.refused(f"state {m.state.name}: the device did not clear its faults ({exc}); "
+                                             "check the link and reset again")
+            self._pending_reset = p     # judged on the next cycle's feedback
+            return None
+        if self._shutdown.is_set() and kind != "estop":
+            return OperatorReply.refused("the daemon is shutting down")
+        event = {"start": Event.START, "stop": Event.STOP, "home": Event.HOME, "run": Event.RUN,
+                 "estop": Event.ESTOP}[kind]
+        if kind == "estop":
+            self._fault("operator_estop", f"operator estop from {p.request.source}", now)
+            return OperatorReply.success("emergency stop latched; run scorbotctl reset when safe",
+                                         state=m.state.name)
+        before = m.state
+        tr = m.handle(event, homed=tuple(self._homed), reason="operator_stop")
+        if not tr.accepted:
+            return OperatorReply.refused(tr.message, state=before.name)
+        if kind == "start":
+            self._velocity.reset()
+            self._enter_enabled(now)
+            self._cycle_since_enable = 0
+        elif kind == "stop":
+            if tr.after is State.STOPPING and before is not State.STOPPING:
+                self._end_reason = "operator_stop"
+                self._enter_stopping(now)
+        elif kind == "home":
+            self._homing = HomingSequence(self.arm, self.safety, self._q, now)
+            self._phase = PHASE_HOMING
+            self._start_session(p.session, "homing", "pd")
+        elif kind == "run":
+            assert p.request.trajectory is not None and p.controller is not None
+            traj = p.request.trajectory
+            self._trajectory, self._tracker = traj, p.controller
+            approach = point_to_point(self._q, traj.start_q, self.arm.limits, name="approach",
+                                      speed_fraction=self.safety.approach_speed_fraction, settle_s=0.5)
+            self._set_profile(approach, now)
+            self._approach_end = now + approach.duration_s
+            self._phase = PHASE_APPROACH
+            self._start_session(p.session, traj.name, p.controller.name)
+        return OperatorReply.success(f"{before.name} -> {tr.after.name}", state=tr.after.name,
+                                     run_dir=str(p.session.run_dir) if p.session and p.session.run_dir else None)
+
+    def _finish_reset(self, now: float) -> OperatorReply:
+        causes = self._reset_causes()
+        tr = self._machine.handle(Event.RESET, causes_present=causes)
+        if not tr.accepted:
+            return OperatorReply.refused(tr.message + "; then reset again", state=tr.before.name)
+        self._velocity.reset()
+        self._prev_q_raw = None
+        self._freeze_cycles = [0, 0, 0]
+        self._phase = PHASE_HOLD
+        return OperatorReply.success(f"{tr.before.name} -> DISABLED; run scorbotctl start to power on",
+                                     state="DISABLED")
+
+    def _resolve(self, p: _Pending, reply: OperatorReply) -> None:
+        if not p.future.done():
+            p.future.set_result(reply)
+
+    def _shutdown_step(self, now: float) -> None:
+        st = self._machine.state
+        if st in (State.HOMING, State.RUNNING):
+            self._stop("shutdown", now)
+        elif st is State.ENABLED:
+            self._machine.handle(Event.STOP)
+            self._end_session(self._end_reason or "shutdown")
+
+    # ------------------------------------------------------------------ control
+    def _control(self, now: float) -> tuple[ControlOutput | None, Reference | None, Vec3, Vec3]:
+        """Reference, law and limit chain for the state after this cycle's events.  A fault
+        raised on the way changes the state; the output is then recomputed for the new state in
+        the same cycle (at most a few times: every change moves toward a safer state)."""
+        for _ in range(4):
+            state = self._machine.state
+            if state not in POWERED or self._fb is None:
+                return None, None, _ZERO3, _ZERO3
+            try:
+                ref, out = self._law(state, now)
+            except _StateChanged:
+                continue
+            except ControllerError as exc:
+                self._fault("controller_diverged", str(exc), now)
+                continue
+            if self._machine.state is not state:
+                continue
+            if self._following_error(ref, out, now):
+                continue
+            u_ctrl = tuple(float(v) for v in out.u)
+            lim = self._limits.apply(u_ctrl, self._q, self._qd, self._homed)
+            if lim.nonfinite is not None:
+                self._fault("nonfinite_output", f"joint {lim.nonfinite} u = {u_ctrl[lim.nonfinite - 1]!r}", now,
+                            joint=lim.nonfinite)
+                continue
+            if lim.soft_limit_breach is not None:
+                j = lim.soft_limit_breach
+                self._fault("soft_limit", f"joint {j} at {self._q[j - 1]:.4f} rad moving outward", now, joint=j)
+                if self._machine.state is not state:
+                    continue
+            return out, ref, u_ctrl, lim.u  # type: ignore[return-value]
+        return None, None, _ZERO3, _ZERO3
+
+    def _law(self, state: State, now: float) -> tuple[Reference, ControlOutput]:
+        if state is State.HOMING and self._homing is not None:
+            return self._homing_law(now)
+        if state is State.RUNNING:
+            return self._running_law(now)
+        if state is State.STOPPING and now - self._t_profile >= self._profile.duration_s + self.safety.stop_settle_s:
+            tr = self._machine.handle(Event.STOPPED)
+            if tr.after is State.ENABLED:
+                end = reference_at(self._profile, now - self._t_profile).q
+                self._enter_enabled(now, end)
+                self._end_session(self._end_reason or "stopped")
+            else:
+                self._end_session(f"fault: {self._machine.faults[0].kind}" if self._machine.faults else "fault")
+            raise _StateChanged()
+        ref = reference_at(self._profile, now - self._t_profile)
+        return ref, self._holder.step(self._q, self._qd, ref, self.h)
+
+    def _homing_law(self, now: float) -> tuple[Reference, ControlOutput]:
+        assert self._homing is not None and self._fb is not None
+        step = self._homing.step(now, self._q, self._fb.home_switch)
+        if step.zero_joint is not None:
+            j = step.zero_joint - 1
+            self.driver.zero_encoders([step.zero_joint])
+            self._offset[j] = step.offset_rad
+            self._q[j] = step.offset_rad         # what the zeroed encoder reads from now on
+            self._homed[j] = True
+            if self._prev_q_raw is not None:
+                self._prev_q_raw[j] = math.nan   # no jump check across the re-zeroing
+            self._velocity.reset([j])
+        if step.failure is not None:
+            self._fault("homing_failed", step.failure, now, joint=step.joint)
+            raise _StateChanged()
+        if step.done:
+            self._machine.handle(Event.HOMING_DONE)
+            self._enter_enabled(now, step.reference.q)
+            self._end_session("finished")
+        return step.reference, self._holder.step(self._q, self._qd, step.reference, self.h)
+
+    def _running_law(self, now: float) -> tuple[Reference, ControlOutput]:
+        traj, tracker = self._trajectory, self._tracker
+        assert traj is not None and tracker is not None
+        if self._phase == PHASE_APPROACH:
+            ref = reference_at(self._profile, now - self._t_profile)
+            if now >= self._approach_end:
+                if float(np.max(np.abs(self._q - traj.start_q))) <= self.safety.approach_tolerance_rad:
+                    self._phase = PHASE_TRAJECTORY
+                    self._t_traj0 = now
+                elif now - self._approach_end > self.safety.stale_trajectory_timeout_s:
+                    self._stop("stale_trajectory", now)
+                    raise _StateChanged()
+            if self._phase == PHASE_APPROACH:
+                return ref, self._holder.step(self._q, self._qd, ref, self.h)
+        t = now - self._t_traj0
+        if t > traj.duration_s + 1e-9:
+            self._stop("finished", now)
+            raise _StateChanged()
+        load = traj.load_active(t)
+        if load != self._payload:
+            self._set_payload(load)
+        q_d, qd_d, qdd_d = traj.sample(t)
+        ref = Reference(q_d, qd_d, qdd_d)
+        return ref, tracker.step(self._q, self._qd, ref, self.h)
+
+    def _set_payload(self, on: bool) -> None:
+        setter = getattr(self.driver, "set_payload", None)
+        self._payload = on
+        if setter is not None:
+            setter(on)
+
+    def _following_error(self, ref: Reference, out: ControlOutput, now: float) -> bool:
+        sf = self.safety
+        for j in range(3):
+            e = abs(self._q[j] - ref.q[j])
+            limit = sf.following_error_limit(j, float(ref.qd[j]))
+            if e > limit:
+                self._fault("following_error", f"joint {j + 1}: |e| = {e:.4f} rad > {limit:.4f} rad", now, joint=j + 1)
+                return True
+        return False
+
+    # ------------------------------------------------------------------ output
+    def _command(self, u: Vec3) -> Command:
+        st = self._machine.state
+        if st is State.ESTOP and not self._estop_sent:
+            self._estop_sent = True
+            return Command(_ZERO3, False, True)
+        if st in POWERED:
+            self._cycle_since_enable += 1
+            return Command(u, True, False)
+        return SAFE_COMMAND
+
+    def _write(self, command: Command, now: float) -> None:
+        self._u_written = np.array(command.u if command.enable else _ZERO3)
+        try:
+            self.driver.write(command)
+        except TimeoutError as exc:
+            self._fault("driver_timeout", f"write: {exc}", now)
+            self._write_safe()
+        except (OSError, ValueError) as exc:
+            self._fault("driver_io", f"write: {type(exc).__name__}: {exc}", now)
+            self._write_safe()
+
+    def _write_safe(self) -> None:
+        self._u_written = np.zeros(3)
+        try:
+            self.driver.write(SAFE_COMMAND)
+        except (OSError, TimeoutError, ValueError):
+            pass  # the device's own watchdog zeroes its outputs when the host goes quiet
+
+    # ------------------------------------------------------------------ sessions (telemetry)
+    def _begin_session(self, trajectory: str, controller: str, ctrl: TrackingController) -> Session:
+        header = {"seed": self.config.seed, "period_s": self.h, "driver": self.driver.name,
+                  "model_param_scale": self.config.model_param_scale, "config": self.config_snapshot}
+        return self._writer.begin(trajectory, controller, header, k=ctrl.n_networks, m=len(ctrl.weight_trace()),
+                                  keep=self.keep_telemetry, block_when_full=not self.clock.sleeps)
+
+    def _start_session(self, session: Session | None, trajectory: str, controller: str) -> None:
+        self._end_session("superseded")
+        self._session = session
+        self._activity = (trajectory, controller)
+        self._end_reason = ""
+        self.last_session = session
+
+    def _end_session(self, reason: str) -> None:
+        if self._activity is None:
+            return
+        trajectory, controller = self._activity
+        session = self._session
+        faults = [f.to_dict() for f in self._machine.faults]
+        if session is not None:
+            # Finished after this cycle's record (the cycle that ended the activity is in it).
+            self._ending.append((session, {"end_reason": reason, "faults": faults, "end_cycle": self._cycle,
+                                           "trajectory": trajectory, "controller": controller}))
+        self._last_result = RunResult(trajectory, controller, reason, {}, session.records if session else 0,
+                                      str(session.run_dir) if session and session.run_dir else None)
+        self._last_result_session = session
+        if self._payload:
+            self._set_payload(False)
+        self._session, self._activity = None, None
+        self._trajectory = self._tracker = None
+        self._end_reason = ""
+
+    # ------------------------------------------------------------------ publish and record
+    def _progress(self, now: float) -> float:
+        if self._homing is not None:
+            return self._homing._progress()
+        if self._trajectory is not None and self._phase == PHASE_TRAJECTORY:
+            return min(1.0, max(0.0, (now - self._t_traj0) / self._trajectory.duration_s))
+        return 0.0
+
+    def _snapshot(self, out: ControlOutput | None, e: Vec3, s: Vec3, u: Vec3, progress: float) -> StatusSnapshot:
+        run = None
+        if self._activity is not None:
+            session = self._session
+            run = RunInfo(self._activity[0], self._activity[1], progress,
+                          str(session.run_dir) if session and session.run_dir else None)
+        res = self._last_result
+        sess = self._last_result_session
+        if res is not None and sess is not None and sess.result is not None and not res.indices:
+            idx = sess.result.get("indices") or {}
+            res = RunResult(res.trajectory, res.controller, res.end_reason, dict(idx), sess.records, res.run_dir)
+            self._last_result, self._last_result_session = res, None
+        return StatusSnapshot(
+            state=self._machine.state.name, cycle=self._cycle, time_s=self.clock.now() if self._opened else 0.0,
+            homed=tuple(self._homed), faults=tuple(self._machine.faults),  # type: ignore[arg-type]
+            q=tuple(float(v) for v in self._q), qd=tuple(float(v) for v in self._qd),  # type: ignore[arg-type]
+            e=e, s=s, u=u, loop=self._timing.stats, run=run, last_result=res, driver=self.driver.name)
+
+    def _publish(self, out: ControlOutput | None, now: float) -> None:
+        if out is None:
+            e = s = _ZERO3
+        else:
+            e = tuple(float(v) for v in out.e)  # type: ignore[assignment]
+            s = tuple(float(v) for v in out.s)  # type: ignore[assignment]
+        self._status = self._snapshot(out, e, s, tuple(float(v) for v in self._u_written),  # type: ignore[arg-type]
+                                      self._progress(now))
+
+    def _finish_ending(self) -> None:
+        while self._ending:
+            session, result = self._ending.pop(0)
+            session.finish(result)
+
+    def _record(self, now: float, ref: Reference | None, out: ControlOutput | None, u_ctrl: Vec3, u: Vec3,
+                tick: Tick, exec_s: float) -> None:
+        session = self._session if self._session is not None else (self._ending[-1][0] if self._ending else None)
+        if session is None:
+            return
+        slot = session.row()
+        if slot is None:
+            return
+        b, i = slot
+        b["t_s"][i] = now
+        b["cycle"][i] = self._cycle
+        b["state"][i] = int(self._machine.state)
+        b["phase"][i] = self._phase if self._machine.state in POWERED else PHASE_HOLD
+        b["q"][i] = self._q
+        b["qd"][i] = self._qd
+        if ref is not None:
+            b["q_d"][i] = ref.q
+            b["qd_d"][i] = ref.qd
+            b["qdd_d"][i] = ref.qdd
+        else:
+            b["q_d"][i] = self._q
+            b["qd_d"][i] = 0.0
+            b["qdd_d"][i] = 0.0
+        if out is not None:
+            b["e"][i] = out.e
+            b["e2"][i] = out.e2
+            b["s"][i] = out.s
+            b["U_A"][i] = out.U_A
+            b["U_PD"][i] = out.U_PD
+            b["U_S"][i] = out.U_S
+            b["U_D"][i] = out.U_D
+            b["actor_error"][i] = out.actor_error
+            b["critic_error"][i] = out.critic_error
+            b["iterations"][i] = out.iterations
+            if session.k and len(out.weight_norms) == session.k:
+                b["weight_norms"][i] = out.weight_norms
+        else:
+            for name in ("e", "e2", "s", "U_A", "U_PD", "U_S", "U_D", "actor_error", "critic_error"):
+                b[name][i] = 0.0
+            b["iterations"][i] = 0
+        if session.m:
+            tracker = self._tracker
+            if tracker is not None and self._phase == PHASE_TRAJECTORY:
+                b["weights"][i] = tracker.weight_trace()
+        b["u_ctrl"][i] = u_ctrl
+        b["u"][i] = self._u_written
+        b["load"][i] = self._payload
+        b["lateness_s"][i] = tick.lateness_s
+        b["exec_s"][i] = exec_s
+        session.commit()
+
+    # ------------------------------------------------------------------ GC
+    def _update_gc(self) -> None:
+        if not self.config.gc_freeze:
+            return
+        powered = self._machine.state in POWERED
+        if powered and not self._gc_frozen:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+            self._gc_frozen = True
+        elif not powered and self._gc_frozen:
+            self._release_gc()
+            gc.collect()   # nothing moves now: a long cycle is harmless
+
+    def _release_gc(self) -> None:
+        if self._gc_frozen:
+            gc.unfreeze()
+            gc.enable()
+            self._gc_frozen = False
+
+
+class _StateChanged(ControllerError):
+    """Internal: the law changed the state; compute the output for the new state."""
