@@ -36,7 +36,8 @@ def synthetic_run(seed: int, n_weights: int, n: int = 900, scale: float = 0.01) 
     q_d = np.array([0.0, 0.4, -0.9]) + np.array([0.6, 0.2, -0.3]) * (1 - np.cos(2 * np.pi * tt / 15.0))
     e = scale * np.sin(tt * np.array([1.0, 1.7, 2.3])) + scale * 0.1 * rng.standard_normal((total, 3))
     e2 = np.gradient(e, t, axis=0)
-    parts = {k: 0.1 * rng.standard_normal((total, 3)) for k in ("U_A", "U_PD", "U_S", "U_D")}
+    parts = {k: 0.1 * np.sin(tt * (1.0 + i) / 3.0 + rng.uniform(0, 6, 3)) + 0.005 * rng.standard_normal((total, 3))
+             for i, k in enumerate(("U_A", "U_PD", "U_S", "U_D"))}
     u = sum(parts.values())
     data = {
         "t_s": t + 3.0, "cycle": np.arange(total), "phase": phase, "q": q_d + e, "q_d": q_d, "e": e, "e2": e2,
