@@ -1,0 +1,227 @@
+"""Every fault kind, injected through the loopback driver's sim.faults, through the real loop.
+
+For each: the state and stop category reached, zero output in the same cycle for category 0
+(what the simulated device applies), detection within 2 cycles of the condition, latched until
+reset, reset refused while the cause persists, and after reset + start no jump in u.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from support.daemon_rig import DaemonRig, short_move
+
+from daemon.safety import FAULTS, State
+
+
+@pytest.fixture
+def rig():
+    r = DaemonRig()
+    yield r
+    r.close()
+
+
+def _running(rig: DaemonRig, delta: tuple = (0.2, 0.15, -0.15)) -> None:
+    assert rig.request("start").ok
+    assert rig.request("run", trajectory=short_move(rig, delta), controller="pd").ok
+    rig.cycles(105)     # through the approach (1 s) into the trajectory
+    assert rig.state is State.RUNNING
+
+
+def _latched_kinds(rig: DaemonRig) -> set[str]:
+    return {f.kind for f in rig.loop.status().faults}
+
+
+def _recover(rig: DaemonRig) -> None:
+    """Reset, start, and check that u does not jump (holding the measured pose)."""
+    rig.sim.faults.reset()
+    reply = rig.request("reset")
+    assert reply.ok, reply.message
+    assert rig.state is State.DISABLED
+    assert rig.request("start").ok
+    rig.cycles(1)
+    assert np.all(np.abs(rig.applied()) < 0.2), rig.applied()
+    assert rig.state is State.ENABLED
+
+
+def _category0_same_cycle(rig: DaemonRig, kind: str, state: State = State.FAULT) -> None:
+    assert rig.state is state, (rig.state, rig.loop.status().faults)
+    assert kind in _latched_kinds(rig)
+    assert FAULTS[kind].category == 0
+    assert rig.applied().tolist() == [0.0, 0.0, 0.0]
+    assert rig.sim.enabled == (False, False, False)
+
+
+def test_dropped_replies_are_a_category0_fault_in_the_same_cycle_and_reset_waits_for_the_link(rig):
+    _running(rig)
+    rig.sim.faults.drop("all")
+    rig.cycles(1)
+    _category0_same_cycle(rig, "driver_timeout")
+    reply = rig.request("reset")
+    assert not reply.ok and "device" in reply.message
+    assert rig.state is State.FAULT
+    _recover(rig)
+
+
+def test_encoder_jump_is_detected_in_the_cycle_it_happens(rig):
+    _running(rig)
+    rig.sim.faults.jump(2, 2000)
+    rig.cycles(1)
+    _category0_same_cycle(rig, "encoder_jump")
+    assert rig.loop.status().faults[0].joint == 2
+    rig.cycles(20)
+    assert rig.state is State.FAULT           # latched
+    _recover(rig)
+
+
+def test_encoder_freeze_is_detected_within_two_cycles_of_the_freeze_window(rig):
+    _running(rig, (0.0, 0.5, 0.0))
+    rig.sim.faults.freeze(2)
+    n = rig.run_until(lambda: rig.state is State.FAULT, 300)
+    _category0_same_cycle(rig, "encoder_freeze")
+    window = rig.loop.safety.encoder_freeze_cycles
+    assert n >= window
+    rig.loop.drain_telemetry()
+    data = rig.loop.last_session.data()
+    from controller import plant_model
+
+    # The cycles before the fault: the drive beyond gravity was large for the whole window and
+    # the fault came at most 2 cycles after the window filled.
+    u, q = data["u"][:-1, 1], data["q"][:-1]
+    g = np.array([plant_model.gravity(rig.loop.model, qq)[1] for qq in q])
+    large = np.abs(u - g) > rig.loop.safety.encoder_freeze_u
+    run = 0
+    for flag in large[::-1]:
+        if not flag:
+            break
+        run += 1
+    assert window <= run <= window + 2
+    _recover(rig)
+
+
+def test_estop_input_latches_estop_and_reset_is_refused_while_pressed(rig):
+    _running(rig)
+    rig.sim.faults.press_estop()
+    rig.cycles(1)
+    _category0_same_cycle(rig, "estop_input", State.ESTOP)
+    reply = rig.request("reset")
+    assert not reply.ok and "EMERGENCY" in reply.message
+    rig.sim.faults.release_estop()
+    rig.cycles(5)
+    assert rig.state is State.ESTOP          # releasing the button does not unlatch
+    _recover(rig)
+
+
+def test_operator_estop_latches_and_tells_the_device(rig):
+    _running(rig)
+    reply = rig.request("estop")
+    assert reply.ok
+    _category0_same_cycle(rig, "operator_estop", State.ESTOP)
+    assert "estop" in rig.sim.latched
+    _recover(rig)
+    assert "estop" not in rig.sim.latched
+
+
+def test_device_latched_fault_is_category0_and_reset_waits_for_the_cause(rig):
+    _running(rig)
+    rig.sim.faults.amplifier_fault = True
+    rig.cycles(1)
+    _category0_same_cycle(rig, "device_fault")
+    reply = rig.request("reset")
+    assert not reply.ok and "amplifier" in reply.message
+    _recover(rig)
+
+
+def test_forced_home_switch_on_a_homed_joint_is_category0(rig):
+    _running(rig)
+    rig.sim.faults.force_switch(3, True)
+    rig.cycles(1)
+    _category0_same_cycle(rig, "home_switch")
+    reply = rig.request("reset")
+    assert not reply.ok and "switch" in reply.message
+    _recover(rig)
+
+
+def test_stalled_joint_stops_the_arm_and_latches(rig):
+    _running(rig)
+    rig.sim.faults.stall(2)
+    n = rig.run_until(lambda: rig.state in (State.FAULT, State.STOPPING), 300)
+    kinds = _latched_kinds(rig)
+    assert kinds & {"encoder_freeze", "following_error", "device_fault"}, kinds
+    rig.run_until(lambda: rig.state is State.FAULT, 300)
+    assert rig.applied().tolist() == [0.0, 0.0, 0.0]
+    assert n <= rig.loop.safety.encoder_freeze_cycles + 40
+    _recover(rig)
+
+
+def test_following_error_is_a_category1_controlled_stop_then_power_off():
+    from daemon.safety import SafetyConfig
+
+    rig = DaemonRig(safety=SafetyConfig(following_error_floor_rad=(0.01, 0.01, 0.01),
+                                        following_error_gain_s=(0.0, 0.0, 0.0)))
+    try:
+        assert rig.request("start").ok
+        assert rig.request("run", trajectory=short_move(rig), controller="pd").ok
+        rig.run_until(lambda: rig.state is State.STOPPING, 300)
+        f = rig.loop.status().faults[0]
+        assert f.kind == "following_error" and f.category == 1 and f.joint in (1, 2, 3)
+        assert rig.sim.enabled[0]                 # still powered: braking under the PD law
+        rig.run_until(lambda: rig.state is State.FAULT, 300)
+        assert rig.applied().tolist() == [0.0, 0.0, 0.0]
+        msg = rig.request("start").message
+        assert "FAULT" in msg and "following error" in msg and "reset" in msg
+        _recover(rig)
+    finally:
+        rig.close()
+
+
+class _NaNController:
+    """Stands in for a tracking controller that outputs a non-finite u."""
+
+    name = "nan"
+    n_networks = 0
+
+    def __init__(self, real) -> None:
+        self.real = real
+
+    def reset(self) -> None:
+        self.real.reset()
+
+    def weight_trace(self):
+        return np.zeros(0)
+
+    def step(self, q, qd, ref, h):
+        out = self.real.step(q, qd, ref, h)
+        out.u = np.array([np.nan, 0.0, 0.0])
+        return out
+
+
+def test_nonfinite_output_is_category0_and_zero_is_written(rig):
+    _running(rig)
+    rig.loop._tracker = _NaNController(rig.loop._tracker)
+    rig.cycles(1)
+    _category0_same_cycle(rig, "nonfinite_output")
+    _recover(rig)
+
+
+def test_controller_divergence_is_a_category1_stop(rig):
+    from controller.base import ControllerDiverged
+
+    class Diverging(_NaNController):
+        def step(self, q, qd, ref, h):
+            raise ControllerDiverged("actor weights joint 2", 1e9, 100.0)
+
+    _running(rig)
+    rig.loop._tracker = Diverging(rig.loop._tracker)
+    rig.cycles(1)
+    assert rig.state is State.STOPPING
+    assert _latched_kinds(rig) == {"controller_diverged"}
+    assert np.all(np.isfinite(rig.applied()))
+    rig.run_until(lambda: rig.state is State.FAULT, 300)
+    _recover(rig)
+
+
+def test_every_fault_kind_has_a_category_and_a_remedy():
+    for kind, spec in FAULTS.items():
+        assert spec.category in (0, 1), kind
+        assert spec.meaning and spec.remedy, kind
