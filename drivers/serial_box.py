@@ -137,8 +137,9 @@ class ScorbotSerialDriver(Driver):
 
         o = self.options
         try:
+            # exclusive: a second process opening the box would interleave commands to the arm
             port = serial.serial_for_url(o.port, baudrate=o.baudrate, timeout=self._poll_s,
-                                         write_timeout=o.write_timeout_s)
+                                         write_timeout=o.write_timeout_s, exclusive=True)
         except ValueError as exc:
             raise ValueError(f"scorbot-serial option port = {o.port!r}: {exc}") from exc
         except OSError as exc:  # SerialException is an OSError

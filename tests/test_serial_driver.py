@@ -141,6 +141,13 @@ def test_open_a_missing_port_names_it(tmp_path):
         ScorbotSerialDriver(ARM, {"port": "nosuchscheme://x"}).open()
 
 
+def test_a_second_driver_on_the_same_port_is_refused(rig):
+    other = ScorbotSerialDriver(ARM, {"port": rig.emulator.device_path})
+    with pytest.raises(DriverIOError, match="exclusively lock"):
+        other.open()
+    assert not other.is_open and isinstance(rig.driver.read().counts, tuple)
+
+
 def test_open_a_silent_device_is_a_timeout():
     master, slave = os.openpty()  # a tty nobody answers on
     try:
