@@ -80,7 +80,8 @@ class ServiceSection:
 
 @dataclass(frozen=True)
 class DriverRef:
-    """The ``driver`` section: a registered driver name and its options file."""
+    """The ``driver`` section: a registered driver name and its options file.  A further key
+    ``override`` (a mapping) is merged over the options file's content (see _build_tree)."""
 
     name: str = spec(doc="registered driver: loopback, scorbot-serial, daq-can")
     options: str | None = spec(None, doc="YAML file of the driver's options (null: the driver's defaults)")
@@ -273,35 +274,53 @@ def _build_tree(tree: Mapping[str, Any], source: str) -> ServiceConfig:
     from daemon.safety import SafetyConfig
 
     sections = {k: tree.get(k) for k in ("loop", "safety", "service")}
-    head = build(_EntryFile, {k: v for k, v in tree.items() if k not in sections}, source=source)
+    rest = {k: v for k, v in tree.items() if k not in sections}
+    override: Any = {}
+    if isinstance(rest.get("driver"), Mapping) and "override" in rest["driver"]:
+        rest["driver"] = dict(rest["driver"])
+        override = rest["driver"].pop("override")
+        if not isinstance(override, Mapping):
+            raise ConfigError(source, "driver.override", override, "a mapping of driver options")
+    head = build(_EntryFile, rest, source=source)
     loop = build(LoopConfig, sections["loop"], source=source, key="loop")
     safety = build(SafetyConfig, sections["safety"], source=source, key="safety")
     service = build(ServiceSection, sections["service"], source=source, key="service")
     arm = build(ArmConfig, read_yaml(head.arm), source=head.arm)
-    driver_options = _driver_options(head.driver, arm, source)
+    driver_options = _driver_options(head.driver, arm, source, override)
     controllers = _controllers(head.controllers, source)
     sources = {"entry": source, "arm": head.arm, "driver_options": head.driver.options or "<defaults>",
                **{f"controllers.{k}": v for k, v in head.controllers.items()}}
     return ServiceConfig(arm, head.driver.name, driver_options, controllers, loop, safety, service, sources)
 
 
-def _driver_options(ref: DriverRef, arm: ArmConfig, source: str) -> dict[str, Any]:
-    """The driver's options file, checked now by building the (unopened) driver with them."""
-    from drivers.registry import DRIVERS, create_driver
+def _driver_options(ref: DriverRef, arm: ArmConfig, source: str, override: Mapping[str, Any]) -> dict[str, Any]:
+    """The driver's options file with the entry file's ``driver.override`` merged over it, each
+    checked by building the (unopened) driver, so an error names the file it is in."""
+    from drivers.registry import DRIVERS
 
     if ref.name not in DRIVERS:
         raise ConfigError(source, "driver.name", ref.name, f"one of the registered drivers: {', '.join(DRIVERS)}")
     options = read_yaml(ref.options) if ref.options else {}
-    where = ref.options or source
+    _check_driver(ref.name, arm, options, ref.options or source, "", source)
+    if not override:
+        return options
+    merged = _merge(options, override)
+    _check_driver(ref.name, arm, merged, source, "driver.override", source)
+    return merged
+
+
+def _check_driver(name: str, arm: ArmConfig, options: Mapping[str, Any], where: str, prefix: str,
+                  entry: str) -> None:
+    from drivers.registry import create_driver
+
     try:
-        create_driver(ref.name, arm, options).close()    # construction does no I/O (drivers/base.py)
+        create_driver(name, arm, options).close()    # construction does no I/O (drivers/base.py)
     except ConfigError as exc:
-        raise ConfigError(where, exc.key, exc.value, exc.allowed) from exc
+        raise ConfigError(where, ".".join(p for p in (prefix, exc.key) if p), exc.value, exc.allowed) from exc
     except ImportError as exc:
-        raise ConfigError(source, "driver.name", ref.name, f"the driver cannot be imported: {exc}") from exc
+        raise ConfigError(entry, "driver.name", name, f"the driver cannot be imported: {exc}") from exc
     except ValueError as exc:
-        raise ConfigError(where, "", options, str(exc)) from exc
-    return options
+        raise ConfigError(where, prefix, dict(options), str(exc)) from exc
 
 
 def _controllers(files: Mapping[str, str], source: str) -> "ControllersConfig":

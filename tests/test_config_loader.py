@@ -178,3 +178,16 @@ def test_trajectory_errors_name_the_file_or_the_limit(tmp_path: Path) -> None:
         load_trajectory(fast, arm=cfg.arm)
     assert limit.value.joint == 1 and "move A->B" in limit.value.segment
     assert load_trajectory(fast).name == "fast"          # without an arm: parsed, not validated
+
+
+def test_driver_override_merges_over_the_options_file_and_names_the_entry(tmp_path: Path) -> None:
+    text = ENTRY.replace("options: {opts}}}", "options: {opts}, override: {{sim: {{watchdog_timeout_s: 0.4}}}}}}")
+    cfg = load_service_config(write_entry(tmp_path, text), env={})
+    assert cfg.driver_options["sim"]["watchdog_timeout_s"] == 0.4
+    assert cfg.driver_options["sim"]["substeps"] == 10                    # the file's value stays
+    bad = ENTRY.replace("options: {opts}}}", "options: {opts}, override: {{sim: {{watchdog_s: 0.4}}}}}}")
+    entry = write_entry(tmp_path, bad)
+    with pytest.raises(ConfigError) as info:
+        load_service_config(entry, env={})
+    assert info.value.source == str(entry) and info.value.key.startswith("driver.override.") \
+        and "watchdog_s" in info.value.key

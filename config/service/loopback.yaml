@@ -8,6 +8,11 @@ arm: ../arm/scorbot-er4pc.yaml
 driver:
   name: loopback
   options: ../drivers/loopback.yaml
+  override:                    # merged over the options file
+    sim:
+      # The box's 50 ms watchdog assumes a real-time loop; a loopback daemon on a busy desktop
+      # without SCHED_FIFO can stall longer than that now and then.
+      watchdog_timeout_s: 0.3
 controllers:
   pd: ../controllers/pd.yaml
   dhp: ../controllers/dhp.yaml

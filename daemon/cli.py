@@ -1,0 +1,361 @@
+"""scorbotctl: the operator's command line, a client of scorbotd's socket (docs/operations.md).
+
+Exit codes: 0 done; 1 refused or failed (the message says why and what to do); 2 the daemon is
+unreachable, or bad usage (unknown option, unreadable trajectory file).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+from config.loader import client_socket_path, trajectory_path
+from config.schema import ConfigError
+from controller.arm import Geometry
+from controller.indices import format_comparison
+from daemon import cli_format, protocol
+from daemon.protocol import Reply
+
+EXIT_OK, EXIT_REFUSED, EXIT_USAGE = 0, 1, 2
+#: Poll period [s] of --wait and watch: a few updates per second is plenty for a person.
+POLL_S = 0.2
+#: Safety states in which an activity (homing, a run, its stop) is still going on.
+BUSY_STATES = frozenset({"HOMING", "RUNNING", "STOPPING"})
+
+
+class DaemonUnreachable(OSError):
+    """No daemon answers on the socket (missing, refused, permission denied, or it went away)."""
+
+
+class Client:
+    """A connection to scorbotd; :meth:`request` sends one command and returns the reply.
+
+    Raises:
+        DaemonUnreachable: the socket cannot be reached or the daemon closed it mid-reply.
+    """
+
+    def __init__(self, path: str | Path, timeout_s: float = 10.0) -> None:
+        self.path = Path(path)
+        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self._sock.settimeout(timeout_s)
+        try:
+            self._sock.connect(str(self.path))
+        except (FileNotFoundError, ConnectionRefusedError) as exc:
+            self._sock.close()
+            raise DaemonUnreachable(f"no scorbotd is listening on {self.path} ({exc.strerror}); start it "
+                                    "(systemctl start scorbotd) or pass --socket / SCORBOT_SOCKET") from exc
+        except PermissionError as exc:
+            self._sock.close()
+            raise DaemonUnreachable(f"permission denied on {self.path}: join the socket's group "
+                                    "(usermod -aG scorbot $USER, then log in again)") from exc
+        except OSError as exc:
+            self._sock.close()
+            raise DaemonUnreachable(f"cannot connect to {self.path}: {exc}") from exc
+        self._buf = b""
+        self._next_id = 0
+
+    def request(self, cmd: str, args: dict[str, Any] | None = None) -> Reply:
+        self._next_id += 1
+        try:
+            self._sock.sendall(protocol.encode_request(cmd, args, self._next_id))
+            while b"\n" not in self._buf:
+                chunk = self._sock.recv(1 << 16)
+                if not chunk:
+                    raise DaemonUnreachable(f"scorbotd closed the connection on {self.path} (did it stop?)")
+                self._buf += chunk
+        except TimeoutError as exc:
+            raise DaemonUnreachable(f"scorbotd on {self.path} did not answer '{cmd}' in time") from exc
+        except (BrokenPipeError, ConnectionResetError) as exc:
+            raise DaemonUnreachable(f"scorbotd closed the connection on {self.path} (did it stop?)") from exc
+        line, _, self._buf = self._buf.partition(b"\n")
+        try:
+            return protocol.decode_reply(line)
+        except protocol.ProtocolError as exc:
+            raise DaemonUnreachable(f"unreadable reply from {self.path}: {exc.message}") from exc
+
+    def close(self) -> None:
+        self._sock.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# --------------------------------------------------------------------------- the commands
+
+class Ctl:
+    """One scorbotctl invocation: the parsed options, the output streams and the client."""
+
+    def __init__(self, args: argparse.Namespace, out: TextIO, err: TextIO) -> None:
+        self.args, self.out, self.err = args, out, err
+        self._client: Client | None = None
+
+    @property
+    def client(self) -> Client:
+        if self._client is None:
+            self._client = Client(self.args.socket or client_socket_path(), timeout_s=self.args.timeout)
+        return self._client
+
+    def close(self) -> None:
+        if self._client is not None:
+            self._client.close()
+
+    def emit(self, data: Any, text: str) -> None:
+        print(json.dumps(data, indent=2) if self.args.json else text, file=self.out)
+
+    def finish(self, reply: Reply, text: str | None = None) -> int:
+        """Print a reply and map it to an exit code."""
+        if self.args.json:
+            print(json.dumps({"ok": reply.ok, "code": reply.code, "message": reply.message, "data": reply.data},
+                             indent=2), file=self.out)
+        elif reply.ok:
+            print(text or reply.message or "ok", file=self.out)
+        else:
+            print(f"scorbotctl: {self.args.command} {reply.code}: {reply.message}", file=self.err)
+        if reply.ok:
+            return EXIT_OK
+        return EXIT_USAGE if reply.code in (protocol.BAD_REQUEST, protocol.BAD_JSON, protocol.UNKNOWN_COMMAND,
+                                            protocol.UNSUPPORTED_VERSION, protocol.TOO_LARGE) else EXIT_REFUSED
+
+    def status(self) -> int:
+        reply = self.client.request("status")
+        return self.finish(reply, cli_format.format_status(reply.data or {}) if reply.ok else None)
+
+    def simple(self) -> int:
+        reply = self.client.request(self.args.command)
+        if not reply.ok or not getattr(self.args, "wait", False):
+            return self.finish(reply)
+        if not self.args.json:
+            print(reply.message or "ok", file=self.out)
+        final = self.wait_idle(reply_before=(self.client.request("status").data or {}).get("last_result"))
+        if final.get("state") in ("FAULT", "ESTOP") or not all(final.get("homed") or [False]):
+            print(f"scorbotctl: home did not complete: {cli_format.format_status(final)}", file=self.err)
+            return EXIT_REFUSED
+        self.emit(final, "homed")
+        return EXIT_OK
+
+    def run(self) -> int:
+        spec_: Any = self.args.trajectory
+        try:
+            path = trajectory_path(spec_)
+            if path.exists() and not _is_shipped(path):
+                from config.files import read_yaml
+
+                spec_ = read_yaml(path)     # the daemon may not see the operator's files: send the content
+        except ConfigError as exc:
+            print(f"scorbotctl: run: {exc}", file=self.err)
+            return EXIT_USAGE
+        before = (self.client.request("status").data or {}).get("last_result")
+        reply = self.client.request("run", {"trajectory": spec_, "controller": self.args.controller})
+        if not reply.ok or not self.args.wait:
+            return self.finish(reply)
+        final = self.wait_idle(reply_before=before)
+        result = final.get("last_result") or {}
+        self.emit(result, cli_format.format_result(result) if result else cli_format.format_status(final))
+        return EXIT_OK if result.get("end_reason") == "finished" else EXIT_REFUSED
+
+    def wait_idle(self, reply_before: Any) -> dict[str, Any]:
+        """Poll status (a progress bar on stderr) until nothing is in progress.  An activity counts
+        as over once it was seen, once a new result differs from ``reply_before``, or after a
+        grace second (the reply comes a moment before the loop publishes the new state)."""
+        seen, started, shown = False, time.monotonic(), -1.0
+        tty = self.err.isatty()
+        while True:
+            status = self.client.request("status").data or {}
+            run = status.get("run")
+            if run:
+                seen = True
+                fraction = max(shown, float(run.get("progress") or 0.0))   # the stop phase reads 0
+                if tty or fraction >= shown + 0.1:                        # a log gets a line per 10 %
+                    label = f"{run.get('trajectory')}/{run.get('controller')}"
+                    print(("\r" if tty else "") + cli_format.progress_bar(fraction, label), end="" if tty else "\n",
+                          file=self.err, flush=True)
+                    shown = fraction
+            busy = bool(run) or status.get("state") in BUSY_STATES
+            changed = status.get("last_result") != reply_before
+            if not busy and (seen or changed or time.monotonic() - started > 1.0):
+                if seen and tty:
+                    print(file=self.err)
+                return status
+            time.sleep(POLL_S)
+
+    def watch(self) -> int:
+        n = 0
+        try:
+            while self.args.count is None or n < self.args.count:
+                status = self.client.request("status").data or {}
+                line = json.dumps(status) if self.args.json else cli_format.format_watch_line(status)
+                print(line, file=self.out, flush=True)
+                n += 1
+                time.sleep(self.args.interval)
+        except KeyboardInterrupt:
+            pass
+        return EXIT_OK
+
+    def runs(self) -> int:
+        reply = self.client.request("runs")
+        return self.finish(reply, cli_format.format_runs((reply.data or {}).get("runs", [])) if reply.ok else None)
+
+    def report(self) -> int:
+        from daemon import report, telemetry
+
+        path = Path(self.args.run)
+        if not path.is_dir():
+            runs = (self.client.request("runs").data or {}).get("runs", [])
+            match = [r for r in runs if self.args.run in (r.get("name"), r.get("path"))]
+            if not match:
+                print(f"scorbotctl: report: no run directory {self.args.run!r} here or in the daemon's runs "
+                      "(see scorbotctl runs)", file=self.err)
+                return EXIT_USAGE
+            path = Path(match[-1]["path"])
+        try:
+            run = telemetry.load_run(path)
+            indices = telemetry.run_indices(run)
+        except ValueError as exc:                 # TelemetryError, or no trajectory phase
+            print(f"scorbotctl: report: {exc}", file=self.err)
+            return EXIT_REFUSED
+        text = format_comparison(indices, str(run.header.get("controller", "")))
+        if self.args.out:
+            controller = str(run.header.get("controller", "run"))
+            written = report.write_report(Path(self.args.out), {controller: _Recorded(run.data, indices)},
+                                          geometry=_run_geometry(run.header), title=path.name)
+            text += f"\n{len(written)} files written to {self.args.out}"
+        self.emit({"run_dir": str(path), "indices": indices.as_dict()}, text)
+        return EXIT_OK
+
+    def simulate(self) -> int:
+        from config.loader import load_service_config, load_trajectory
+        from daemon.simulate import run_scenario
+
+        try:
+            cfg = load_service_config(self.args.config)
+            traj = load_trajectory(self.args.scenario, arm=cfg.arm)
+        except (ConfigError, ValueError) as exc:
+            print(f"scorbotctl: simulate: {exc}", file=self.err)
+            return EXIT_USAGE
+        result = run_scenario(traj, self.args.controller, arm=cfg.arm, controllers=cfg.controllers,
+                              seed=self.args.seed, realism=self.args.realism,
+                              run_root=Path(self.args.report) / "runs" if self.args.report else None)
+        if self.args.report:
+            from daemon import report
+
+            report.write_report(Path(self.args.report), {self.args.controller: result},
+                                geometry=cfg.arm.geometry, title=f"simulated {self.args.scenario}")
+        if self.args.json:
+            print(json.dumps({"scenario": self.args.scenario, "controller": self.args.controller,
+                              "seed": self.args.seed, "steps": result.steps, "sim_time_s": result.sim_time_s,
+                              "wall_s": result.wall_s, "metrics": cli_format.metrics_json(result.indices)}),
+                  file=self.out)
+        else:
+            print(f"simulated {self.args.scenario} with {self.args.controller}: {result.steps} steps, "
+                  f"{result.sim_time_s:.2f} s simulated in {result.wall_s:.2f} s", file=self.out)
+            print(format_comparison(result.indices, self.args.controller), file=self.out)
+        return EXIT_OK
+
+
+@dataclass(frozen=True)
+class _Recorded:
+    """A loaded run in the shape daemon.report.write_report reads (data and indices)."""
+
+    data: Any
+    indices: Any
+
+
+def _run_geometry(header: dict[str, Any]) -> Geometry:
+    """The arm geometry recorded in a run's header (the config snapshot), else the default."""
+    from config.schema import build
+
+    arm = (header.get("config") or {}).get("arm") or {}
+    try:
+        return build(Geometry, arm.get("geometry"), source="run header")
+    except ConfigError:
+        return Geometry()
+
+
+def _is_shipped(path: Path) -> bool:
+    from config.files import SHIPPED_DIR
+
+    return path.resolve().is_relative_to(SHIPPED_DIR)
+
+
+# --------------------------------------------------------------------------- argument parsing
+
+def _common_options(defaults: bool) -> argparse.ArgumentParser:
+    """--socket, --json, --timeout, accepted before and after the command.  The copy on the
+    subcommands suppresses its defaults so that it never overwrites a value given before."""
+    common = argparse.ArgumentParser(add_help=False)
+    kw: dict[str, Any] = {} if defaults else {"default": argparse.SUPPRESS}
+    common.add_argument("--socket", help="daemon socket (default $SCORBOT_SOCKET, else the standard places)", **kw)
+    common.add_argument("--json", action="store_true", help="machine-readable output", **kw)
+    common.add_argument("--timeout", type=float, help="seconds to wait for each reply (default 10)",
+                        **(kw or {"default": 10.0}))
+    return common
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = _common_options(defaults=False)
+    p = argparse.ArgumentParser(prog="scorbotctl", parents=[_common_options(defaults=True)],
+                                description="Operate scorbotd (see docs/operations.md).")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, text in (("status", "state, pose, faults, loop timing"), ("start", "power on and hold the pose"),
+                       ("stop", "controlled stop (from ENABLED: power off)"), ("reset", "clear latched faults"),
+                       ("estop", "emergency stop now"), ("runs", "list recorded runs")):
+        sub.add_parser(name, parents=[common], help=text)
+    home = sub.add_parser("home", parents=[common], help="home every joint on its switch")
+    home.add_argument("--wait", action="store_true", help="wait until homing ends")
+    run = sub.add_parser("run", parents=[common], help="track a trajectory")
+    run.add_argument("trajectory", help="a shipped name (paper) or a YAML file")
+    run.add_argument("--controller", choices=protocol.CONTROLLERS, default="dhp")
+    run.add_argument("--wait", action="store_true", help="wait for the end; print the indices beside Table 1")
+    watch = sub.add_parser("watch", parents=[common], help="live status until Ctrl-C")
+    watch.add_argument("--interval", type=float, default=0.25, help="seconds between updates")
+    watch.add_argument("--count", type=int, default=None, help="stop after this many updates")
+    rep = sub.add_parser("report", parents=[common], help="indices and figures of a recorded run")
+    rep.add_argument("run", help="a run directory, or a run's name from scorbotctl runs")
+    rep.add_argument("--out", help="folder for the figures")
+    sim = sub.add_parser("simulate", parents=[common], help="run a scenario offline (no daemon)")
+    sim.add_argument("--scenario", default="paper", help="a shipped trajectory name or a YAML file")
+    sim.add_argument("--controller", choices=protocol.CONTROLLERS, default="dhp")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--realism", action="store_true", help="sensor noise, estimated velocity, delay, wrong model")
+    sim.add_argument("--report", help="folder for the run and its figures")
+    sim.add_argument("--config", help="deployment file for the arm and controllers (default: loopback)")
+    return p
+
+
+COMMANDS: dict[str, Callable[[Ctl], int]] = {
+    "status": Ctl.status, "start": Ctl.simple, "stop": Ctl.simple, "reset": Ctl.simple, "estop": Ctl.simple,
+    "home": Ctl.simple, "run": Ctl.run, "watch": Ctl.watch, "runs": Ctl.runs, "report": Ctl.report,
+    "simulate": Ctl.simulate,
+}
+
+
+def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: TextIO | None = None) -> int:
+    out, err = out or sys.stdout, err or sys.stderr
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:                 # argparse has printed the usage error
+        return EXIT_OK if exc.code == 0 else EXIT_USAGE
+    ctl = Ctl(args, out, err)
+    try:
+        return COMMANDS[args.command](ctl)
+    except DaemonUnreachable as exc:
+        print(f"scorbotctl: {exc}", file=err)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"\nscorbotctl: {args.command} interrupted (the daemon carries on; scorbotctl stop to stop)", file=err)
+        return EXIT_REFUSED
+    finally:
+        ctl.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,102 @@
+"""Human-readable text for scorbotctl: status tables, run lists, progress bars, results.
+
+Pure functions of the plain data the daemon sends (``StatusSnapshot.to_dict()`` and friends), so
+they are tested without a daemon.  Angles are shown in degrees (operators think in degrees);
+``--json`` output elsewhere keeps the SI values.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from controller.indices import QualityIndices, format_comparison
+
+
+def _deg(values: Sequence[float | None] | None) -> str:
+    if not values:
+        return "-"
+    return "  ".join("    nan" if v is None else f"{math.degrees(v):7.2f}" for v in values)
+
+
+def _num(values: Sequence[float | None] | None, fmt: str = "{:8.4f}") -> str:
+    if not values:
+        return "-"
+    return "  ".join("     nan" if v is None else fmt.format(v) for v in values)
+
+
+def format_status(status: Mapping[str, Any]) -> str:
+    """A few aligned lines: state, homing, pose, errors, output, activity, faults, loop timing."""
+    homed = status.get("homed") or []
+    lines = [
+        f"state      {status.get('state', '?')}   (cycle {status.get('cycle', 0)}, t = {status.get('time_s', 0.0):.2f} s,"
+        f" driver {status.get('driver') or '?'})",
+        f"homed      {' '.join('yes' if h else 'no' for h in homed) or '-'}",
+        f"q   [deg]  {_deg(status.get('q'))}",
+        f"e   [deg]  {_deg(status.get('e'))}",
+        f"u   [-]    {_num(status.get('u'))}",
+    ]
+    run = status.get("run")
+    if run:
+        lines.append(f"activity   {run.get('trajectory')} with {run.get('controller')}: "
+                     f"{100.0 * float(run.get('progress') or 0.0):.0f}%")
+    last = status.get("last_result")
+    if last:
+        lines.append(f"last run   {last.get('trajectory')} with {last.get('controller')}: {last.get('end_reason')}"
+                     f" ({last.get('samples', 0)} samples)")
+    for f in status.get("faults") or []:
+        joint = f", joint {f['joint']}" if f.get("joint") else ""
+        lines.append(f"FAULT      {f.get('kind')}{joint} (category {f.get('category')}, t = {f.get('time_s', 0):.2f} s):"
+                     f" {f.get('cause')}")
+    loop = status.get("loop") or {}
+    if loop:
+        lines.append(f"loop       lateness p50 {1e3 * loop.get('lateness_p50_s', 0.0):.3f} ms, "
+                     f"p99 {1e3 * loop.get('lateness_p99_s', 0.0):.3f} ms, "
+                     f"exec p99 {1e3 * loop.get('exec_p99_s', 0.0):.3f} ms, missed {loop.get('missed_deadlines', 0)}")
+    return "\n".join(lines)
+
+
+def format_watch_line(status: Mapping[str, Any]) -> str:
+    """One line per update for ``scorbotctl watch``."""
+    run = status.get("run")
+    activity = f" {run['trajectory']}/{run['controller']} {100.0 * float(run.get('progress') or 0):3.0f}%" if run else ""
+    faults = status.get("faults") or []
+    fault = f" FAULT {faults[-1].get('kind')}" if faults else ""
+    return (f"{status.get('state', '?'):<9} cycle {status.get('cycle', 0):>8} q[deg] {_deg(status.get('q'))}"
+            f"  e[deg] {_deg(status.get('e'))}{activity}{fault}")
+
+
+def progress_bar(fraction: float, label: str = "", width: int = 30) -> str:
+    """``label [#########.........]  30%`` (fraction clamped to [0, 1])."""
+    f = min(1.0, max(0.0, float(fraction) if math.isfinite(fraction) else 0.0))
+    filled = int(round(f * width))
+    return f"{label} [{'#' * filled}{'.' * (width - filled)}] {100.0 * f:3.0f}%"
+
+
+def format_runs(runs: Sequence[Mapping[str, Any]]) -> str:
+    """One row per run directory (``RunSummary.to_dict()`` plus ``name``), oldest first."""
+    if not runs:
+        return "no runs recorded yet"
+    rows = [f"{'run':<44} {'trajectory':<12} {'ctrl':<5} {'end':<16} {'samples':>8}"]
+    for r in runs:
+        samples = r.get("samples")
+        rows.append(f"{str(r.get('name')):<44} {str(r.get('trajectory')):<12} {str(r.get('controller')):<5} "
+                    f"{str(r.get('end_reason') or 'unfinished'):<16} {'-' if samples is None else samples:>8}")
+    return "\n".join(rows)
+
+
+def format_result(result: Mapping[str, Any]) -> str:
+    """How a run ended and, if it tracked, the 12 indices beside the article's Table 1."""
+    head = (f"run {result.get('trajectory')} with {result.get('controller')}: {result.get('end_reason')} "
+            f"({result.get('samples', 0)} samples)")
+    if result.get("run_dir"):
+        head += f"\nrun directory {result['run_dir']}"
+    indices = result.get("indices")
+    if not indices:
+        return head + "\n(no trajectory samples: no quality indices)"
+    return head + "\n" + format_comparison(QualityIndices.from_dict(indices), str(result.get("controller")))
+
+
+def metrics_json(indices: QualityIndices) -> dict[str, list[float]]:
+    """The ``metrics`` object of ``scorbotctl simulate --json``."""
+    return {name: [float(v) for v in values] for name, values in indices.as_dict().items()}
