@@ -258,7 +258,8 @@ def test_an_error_reply_raises_box_error_with_its_meaning(rig):
     with pytest.raises(BoxError, match="READ with ERROR 3 \\(value out of range\\)") as e:
         d.read()
     assert isinstance(e.value, OSError) and e.value.code == 3
-    assert isinstance(d.read(), object)  # the late real STATE is discarded as stale
+    fb = d.read()  # the late real STATE of the refused READ is discarded as stale
+    assert d.last_state.seq == (e.value.request.seq + 1) & 0xFF and fb.faults == frozenset()
     assert d.stats.extra["stale_replies"] == 1
 
 
