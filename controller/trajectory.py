@@ -282,7 +282,12 @@ def validate(traj: Trajectory, arm: ArmConfig, dt_s: float = 0.01) -> None:
 
     Raises:
         TrajectoryLimitError: naming the segment, the joint, the time and the limit broken.
+        ValueError: the trajectory was built for another geometry than the arm's (its Cartesian
+            points and singularity checks would be wrong for this arm).
     """
+    if traj.geometry != arm.geometry:
+        raise ValueError(f"trajectory {traj.name!r} was built for {traj.geometry}, the arm {arm.name!r} "
+                         f"has {arm.geometry}: build it with the arm's geometry")
     lim = arm.limits
     for seg in traj.segments:
         n = max(1, int(math.ceil((seg.t1_s - seg.t0_s) / dt_s)))

@@ -13,7 +13,7 @@ from config.files import read_yaml, shipped
 from config.schema import ConfigError, build
 from controller import kinematics as kin
 from controller import trajectory as tr
-from controller.arm import ArmConfig, JointLimits
+from controller.arm import ArmConfig, Geometry, JointLimits
 
 DATA = Path(__file__).resolve().parent / "data"
 ARM = build(ArmConfig, read_yaml(shipped("arm/scorbot-er4pc.yaml")), source="arm/scorbot-er4pc.yaml")
@@ -217,3 +217,11 @@ def test_unreachable_line_sample_is_a_limit_error_not_a_crash():
     assert 0.0 < err.time_s < 2.0 and "reachable is 0.1450 to 0.5870 m" in err.limit
     # The shipped arm rejects the line earlier: the folded elbow is far beyond the joint limits.
     assert pytest.raises(tr.TrajectoryLimitError, tr.validate, traj, ARM).value.quantity == "q [rad]"
+
+
+def test_validation_refuses_a_trajectory_built_for_another_geometry():
+    data = read_yaml(DATA / "cartesian-line.yaml")
+    other = tr.from_mapping(data, geometry=Geometry(l3_m=0.40))
+    with pytest.raises(ValueError, match="build it with the arm's geometry"):
+        tr.validate(other, ARM)
+    tr.validate(tr.from_mapping(data), ARM)  # the default geometry is the shipped arm's
