@@ -1,0 +1,218 @@
+"""scorbotctl against a real scorbotd process on the loopback driver over a temporary socket:
+every command, refusals in the wrong state, exit codes, and a daemon that is gone."""
+from __future__ import annotations
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from daemon import cli, cli_format
+from daemon.cli import Client, DaemonUnreachable
+
+pytestmark = pytest.mark.slow
+ROOT = Path(__file__).resolve().parents[1]
+#: A 2.3 s trajectory near the ready pose: short enough for tests, long enough to interrupt.
+SHORT = """\
+format: 1
+name: short
+points: {S: [0.0, 0.4, -0.9], G: [0.3, 0.5, -1.0]}
+start: S
+cycle:
+  - {hold_s: 0.3}
+  - {move_to: G, duration_s: 1.0}
+  - {move_to: S, duration_s: 1.0}
+"""
+
+
+class Daemon:
+    """A scorbotd subprocess on the shipped loopback deployment with absolute encoders (no homing)."""
+
+    def __init__(self, tmp: Path, *extra: str, env: dict[str, str] | None = None) -> None:
+        self.socket = tmp / "run" / "scorbotd.sock"
+        self.run_dir = tmp / "runs"
+        self.stderr_path = tmp / "scorbotd.log"
+        args = [sys.executable, "-m", "daemon.service", "--socket", str(self.socket), "--run-dir", str(self.run_dir),
+                "--set", "driver.override.sim.absolute_encoders=true", *extra]
+        full_env = {k: v for k, v in os.environ.items() if not k.startswith(("SCORBOT_", "NOTIFY_", "WATCHDOG_"))}
+        full_env.update(env or {})
+        self._err = open(self.stderr_path, "wb")
+        self.proc = subprocess.Popen(args, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=self._err, env=full_env)
+        self.wait_until(lambda: self._ping(), "the daemon to answer ping")
+
+    def _ping(self) -> bool:
+        if self.proc.poll() is not None:
+            raise AssertionError(f"scorbotd exited with {self.proc.returncode}: {self.log()}")
+        try:
+            with Client(self.socket, timeout_s=5.0) as c:
+                return c.request("ping").ok
+        except DaemonUnreachable:
+            return False
+
+    def status(self) -> dict:
+        with Client(self.socket, timeout_s=5.0) as c:
+            return c.request("status").data
+
+    def wait_until(self, cond, what: str, limit_s: float = 60.0) -> None:
+        deadline = time.monotonic() + limit_s          # a generous bound on a loaded machine, not a timing test
+        while not cond():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out waiting for {what}; log: {self.log()[-2000:]}")
+            time.sleep(0.05)
+
+    def log(self) -> str:
+        return self.stderr_path.read_text(errors="replace")
+
+    def log_events(self) -> list[dict]:
+        return [json.loads(ln) for ln in self.log().splitlines() if ln.startswith("{")]
+
+    def stop(self, sig: int = signal.SIGTERM) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            return self.proc.wait(timeout=60)
+        finally:
+            self._err.close()
+
+
+def ctl(daemon: Daemon | None, *argv: str, socket: Path | None = None) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    path = socket or (daemon.socket if daemon else Path("/nonexistent.sock"))
+    code = cli.main([*argv, "--socket", str(path)] if argv and argv[0] != "simulate" else list(argv), out, err)
+    return code, out.getvalue(), err.getvalue()
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory: pytest.TempPathFactory):
+    d = Daemon(tmp_path_factory.mktemp("scorbotd"))
+    yield d
+    assert d.stop() == 0, d.log()
+
+
+@pytest.fixture(scope="module")
+def short_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("traj") / "short.yaml"
+    path.write_text(SHORT)
+    return path
+
+
+def test_status_and_watch(daemon: Daemon) -> None:
+    code, out, _ = ctl(daemon, "status")
+    assert code == 0 and "state      DISABLED" in out
+    code, out, _ = ctl(daemon, "status", "--json")
+    assert code == 0 and json.loads(out)["data"]["state"] == "DISABLED"
+    code, out, _ = ctl(daemon, "watch", "--count", "3", "--interval", "0.05")
+    lines = out.splitlines()
+    assert code == 0 and len(lines) == 3 and all(ln.startswith("DISABLED") for ln in lines)
+
+
+def test_refusals_in_the_wrong_state_say_what_to_do(daemon: Daemon, short_file: Path) -> None:
+    code, _, err = ctl(daemon, "run", str(short_file), "--controller", "pd")
+    assert code == 1 and "refused" in err and "scorbotctl start" in err
+    code, _, err = ctl(daemon, "home")
+    assert code == 1 and "scorbotctl start" in err
+    code, _, err = ctl(daemon, "reset")
+    assert code == 1 and err
+
+
+def test_bad_usage_exits_2(daemon: Daemon, tmp_path: Path) -> None:
+    assert ctl(daemon, "fly")[0] == 2
+    assert ctl(daemon, "run")[0] == 2
+    code, _, err = ctl(daemon, "run", str(tmp_path / "missing.yaml"))
+    assert code == 2 and "missing.yaml" in err
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("name: b\npoints: {A: [0, 0.4, -0.9]}\nstart: A\ncycle: [{hold_s: -1}]\n")
+    code, _, err = ctl(daemon, "run", str(broken))
+    assert code == 2 and "hold_s" in err
+
+
+def test_start_run_wait_runs_report_stop(daemon: Daemon, short_file: Path, tmp_path: Path) -> None:
+    code, out, _ = ctl(daemon, "start")
+    assert code == 0 and "ENABLED" in out
+    code, out, err = ctl(daemon, "run", str(short_file), "--controller", "pd", "--wait")
+    assert code == 0, err
+    assert "run short with pd: finished" in out and "Table 1" in out and "s_rmse" in out
+    assert "short/pd [" in err                                     # the progress bar went to stderr
+    code, out, _ = ctl(daemon, "runs")
+    assert code == 0 and "short" in out and "finished" in out
+    code, out, _ = ctl(daemon, "runs", "--json")
+    [run] = [r for r in json.loads(out)["data"]["runs"] if r["controller"] == "pd"]
+    code, out, err = ctl(daemon, "report", run["name"], "--out", str(tmp_path / "fig"))
+    assert code == 0, err
+    assert "e_max" in out and (tmp_path / "fig" / "indices.csv").exists()
+    assert any(p.suffix == ".png" for p in (tmp_path / "fig").iterdir())
+    code, out, _ = ctl(daemon, "stop")
+    assert code == 0
+    daemon.wait_until(lambda: daemon.status()["state"] == "DISABLED", "DISABLED after stop")
+    # Every command that moves the arm was logged with the peer's uid.
+    moves = [e for e in daemon.log_events() if e.get("event") == "motion_command"]
+    assert {e["cmd"] for e in moves} >= {"start", "run"} and all(e["peer_uid"] == os.getuid() for e in moves)
+
+
+def test_estop_latches_until_reset_and_reset_does_not_move(daemon: Daemon) -> None:
+    assert ctl(daemon, "start")[0] == 0
+    code, out, _ = ctl(daemon, "estop")
+    assert code == 0 and "reset" in out
+    code, _, err = ctl(daemon, "start")
+    assert code == 1 and "ESTOP" in err and "scorbotctl reset" in err
+    assert ctl(daemon, "reset")[0] == 0
+    status = daemon.status()
+    assert status["state"] == "DISABLED" and status["u"] == [0.0, 0.0, 0.0]
+
+
+def test_fuzzed_socket_input_leaves_the_daemon_and_its_loop_running(daemon: Daemon) -> None:
+    import random
+    import socket
+
+    rng = random.Random(6)
+    before = daemon.status()["cycle"]
+    for n in range(40):
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+            s.settimeout(5.0)
+            s.connect(str(daemon.socket))
+            blob = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 400))).replace(b"\n", b"")
+            blob = blob if blob.strip() else b"x"
+            if n % 4 == 0:
+                blob = b'{"v":1,"cmd":"' + blob + b'"}'
+            s.sendall(blob + b"\n")
+            reply = b""
+            while not reply.endswith(b"\n"):
+                reply += s.recv(1 << 16)
+            assert json.loads(reply)["ok"] is False
+    daemon.wait_until(lambda: daemon.status()["cycle"] > before + 5, "the loop to keep turning")
+    assert daemon.proc.poll() is None
+
+
+def test_simulate_json_has_exactly_the_documented_keys() -> None:
+    pytest.importorskip("daemon.simulate")
+    code, out, err = ctl(None, "simulate", "--scenario", "paper", "--controller", "pd", "--json")
+    assert code == 0, err
+    data = json.loads(out)
+    assert set(data) == {"scenario", "controller", "seed", "steps", "sim_time_s", "wall_s", "metrics"}
+    assert set(data["metrics"]) == {"e_max", "e_rmse", "s_max", "s_rmse"}
+    assert all(len(v) == 3 for v in data["metrics"].values())
+
+
+def test_a_killed_daemon_gives_exit_2_with_a_clear_message(tmp_path: Path) -> None:
+    d = Daemon(tmp_path)
+    d.stop(signal.SIGKILL)
+    code, _, err = ctl(d, "status")
+    assert code == 2 and "no scorbotd is listening" in err and str(d.socket) in err
+    code, _, err = ctl(None, "start", socket=tmp_path / "never.sock")
+    assert code == 2 and "--socket" in err
+
+
+def test_format_helpers() -> None:
+    assert cli_format.progress_bar(0.5, "x", width=10) == "x [#####.....]  50%"
+    assert cli_format.progress_bar(float("nan"), width=4) == " [....]   0%"
+    assert cli_format.format_runs([]) == "no runs recorded yet"
+    text = cli_format.format_status({"state": "FAULT", "homed": [True, False, True], "q": [0.0, None, 1.0],
+                                     "faults": [{"kind": "following_error", "joint": 2, "category": 1,
+                                                 "time_s": 1.0, "cause": "e2 = 0.3 rad > 0.25"}]})
+    assert "yes no yes" in text and "nan" in text and "following_error, joint 2 (category 1" in text
