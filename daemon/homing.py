@@ -8,7 +8,7 @@ joints held where they are:
 2. *search*: ramp up to ``search_speed_rad_s`` in ``search_direction`` until the switch closes,
    then brake (the reference decelerates at ``SafetyConfig.homing_accel_rad_s2``);
 3. *back off*: move against the search direction at ``backoff_speed_rad_s`` until the switch has
-   been seen closed and then opens: that is the edge.  In that cycle the loop zeroes the encoder
+   goes from closed to open while moving in the back-off direction: that is the edge.  In that cycle the loop zeroes the encoder
    (``driver.zero_encoders``) and sets the joint's calibration offset to ``switch_edge_rad``;
 4. brake, and go on with the next joint.
 
@@ -80,6 +80,7 @@ class HomingSequence:
         self._t_joint = t_start_s
         self._seen_closed = False
         self._travel_start = 0.0
+        self._meas_start = 0.0
         self._last_ref = Reference.hold(np.asarray(q_start, dtype=float))
 
     @property
@@ -107,9 +108,9 @@ class HomingSequence:
         self._phase = "failed"
         return HomingStep(ref, failure=why, joint=self.joint, progress=self._progress())
 
-    def step(self, t: float, q: Sequence[float], switches: Sequence[bool]) -> HomingStep:
-        """The reference for this cycle, given loop time ``t`` [s], the calibrated pose and the
-        home switches."""
+    def step(self, t: float, q: Sequence[float], qd: Sequence[float], switches: Sequence[bool]) -> HomingStep:
+        """The reference for this cycle, given loop time ``t`` [s], the calibrated pose [rad], the
+        joint velocities [rad/s] and the home switches."""
         h, lim, sf = self.h, self.arm.limits, self.safety
         ref = reference_at(self._profile, t - self._t_profile)
         if self._phase in ("failed", "done"):
@@ -129,6 +130,7 @@ class HomingSequence:
             self._t_joint = t
             self._seen_closed = False
             self._travel_start = float(ref.q[j])
+            self._meas_start = float(q[j])
             if switches[j]:
                 self._start(JointRamp(ref.q, j, -d * h.backoff_speed_rad_s[j], sf.homing_accel_rad_s2), t, "leave")
             else:
@@ -137,9 +139,12 @@ class HomingSequence:
         if t - self._t_joint > h.timeout_s:
             return self._fail(ref, f"joint {j + 1}: homing took longer than {h.timeout_s:g} s (phase {self._phase})")
         travel = abs(float(ref.q[j]) - self._travel_start)
+        # back-off and leave are judged on the measured travel: the slow reference may lead an
+        # arm that the PD law holds softly against gravity and friction.
+        travel_meas = abs(float(q[j]) - self._meas_start)
         profile_done = t - self._t_profile >= self._profile.duration_s
         if self._phase == "leave":
-            if travel > sf.homing_backoff_max_rad:
+            if travel_meas > sf.homing_backoff_max_rad:
                 return self._fail(ref, f"joint {j + 1}: the home switch stayed closed over "
                                        f"{sf.homing_backoff_max_rad:g} rad of travel off it")
             if not switches[j] and not self._seen_closed:
@@ -159,16 +164,18 @@ class HomingSequence:
         elif self._phase == "search_brake" and profile_done:
             self._travel_start = float(ref.q[j])
             self._seen_closed = bool(switches[j])
+            self._meas_start = float(q[j])
             self._start(JointRamp(ref.q, j, -d * h.backoff_speed_rad_s[j], sf.homing_accel_rad_s2), t, "backoff")
         elif self._phase == "backoff":
-            if travel > sf.homing_backoff_max_rad + h.switch_width_rad[j]:
+            if travel_meas > sf.homing_backoff_max_rad + h.switch_width_rad[j]:
                 return self._fail(ref, f"joint {j + 1}: the home switch did not open within "
                                        f"{sf.homing_backoff_max_rad:g} rad of back-off")
-            if switches[j]:
-                self._seen_closed = True
-            elif self._seen_closed:
-                # The edge: zero here.  Shift this joint's reference into the new frame so the
-                # brake continues smoothly from where the arm is now.
+            was_closed, self._seen_closed = self._seen_closed, bool(switches[j])
+            if was_closed and not switches[j] and qd[j] * -d > 0.0:
+                # The edge: closed last cycle, open now, crossed in the back-off direction (an arm
+                # still coasting in the search direction leaves by the far edge: that does not
+                # count, it comes back through the switch).  Zero here.  Shift this joint's
+                # reference into the new frame so the brake continues from where the arm is.
                 shift = h.switch_edge_rad[j] - float(q[j])
                 q_new = ref.q.copy()
                 q_new[j] += shift

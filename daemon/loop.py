@@ -647,7 +647,7 @@ class ControlLoop:
 
     def _homing_law(self, now: float) -> tuple[Reference, ControlOutput]:
         assert self._homing is not None and self._fb is not None
-        step = self._homing.step(now, self._q, self._fb.home_switch)
+        step = self._homing.step(now, self._q, self._qd, self._fb.home_switch)
         if step.zero_joint is not None:
             j = step.zero_joint - 1
             self.driver.zero_encoders([step.zero_joint])

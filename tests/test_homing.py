@@ -1,0 +1,71 @@
+"""Homing on the loopback driver (incremental encoders, power-up pose before every switch)."""
+from __future__ import annotations
+
+import numpy as np
+
+from support.daemon_rig import DaemonRig, short_move, with_homing
+
+from controller.arm import ArmConfig
+from daemon.safety import State
+
+
+def _homed_rig(**kw) -> DaemonRig:
+    kw.setdefault("initial_q", (-0.3, 0.2, -0.6))
+    return DaemonRig(absolute=False, **kw)
+
+
+def test_homing_finds_every_switch_edge_and_moves_to_the_ready_pose():
+    rig = _homed_rig()
+    try:
+        assert rig.request("start").ok
+        assert not rig.request("run", trajectory=short_move(rig), controller="pd").ok   # not homed
+        assert rig.request("home").ok
+        assert rig.state is State.HOMING
+        rig.run_until(lambda: rig.state is not State.HOMING, 6000)
+        assert rig.state is State.ENABLED, rig.loop.status().faults
+        status = rig.loop.status()
+        assert status.homed == (True, True, True)
+        # the calibrated angles agree with the true ones (the switch edge is the reference)
+        assert np.allclose(status.q, rig.sim.q_true, atol=2e-3)
+        # the PD law of the article (no integral) sags about 0.1 rad under gravity at the elbow
+        assert np.allclose(rig.sim.q_true, rig.arm.homing.ready_pose_rad, atol=0.15)
+        assert status.last_result.end_reason == "finished"
+        # now a run is allowed
+        assert rig.request("run", trajectory=short_move(rig), controller="pd").ok
+    finally:
+        rig.close()
+
+
+def test_a_missing_switch_times_out_into_a_fault():
+    arm = with_homing(ArmConfig(), timeout_s=1.5)
+    rig = _homed_rig(arm=arm)
+    try:
+        rig.sim.faults.force_switch(2, False)
+        assert rig.request("start").ok
+        assert rig.request("home").ok
+        rig.run_until(lambda: rig.state is State.FAULT, 800)
+        f = rig.loop.status().faults[0]
+        assert f.kind == "homing_failed" and f.category == 1 and f.joint == 2
+        assert "1.5 s" in f.cause
+        assert rig.sim.applied == (0.0, 0.0, 0.0)
+        assert rig.loop.status().homed[1] is False
+    finally:
+        rig.close()
+
+
+def test_a_switch_closed_at_the_start_is_left_first():
+    # Start the shoulder on its switch: the sequence moves off it against the search direction,
+    # then finds the same edge.
+    edge = ArmConfig().homing.switch_edge_rad
+    rig = _homed_rig(initial_q=(-0.3, edge[1] + 0.01, -0.6))
+    try:
+        assert rig.request("start").ok
+        rig.cycles(1)
+        assert rig.driver.read().home_switch[1]
+        assert rig.request("home").ok
+        rig.run_until(lambda: rig.loop.status().homed[1], 3000)
+        assert abs(rig.loop.status().q[1] - rig.sim.q_true[1]) < 2e-3
+        rig.request("stop")
+        rig.run_until(lambda: rig.state is State.ENABLED, 300)
+    finally:
+        rig.close()
