@@ -9,10 +9,11 @@ from dataclasses import dataclass, field
 
 from controller.base import TrackingController
 from controller.dhp import DHPConfig, DHPController
+from controller.mnn import MNNConfig, MNNController
 from controller.pd import PDConfig, PDController
 from controller.plant_model import PlantParams
 
-CONTROLLER_NAMES = ("dhp", "pd")
+CONTROLLER_NAMES = ("dhp", "pd", "mnn")
 
 
 @dataclass(frozen=True)
@@ -21,6 +22,7 @@ class ControllersConfig:
 
     dhp: DHPConfig = field(default_factory=DHPConfig, metadata={"doc": "DHP tracking controller"})
     pd: PDConfig = field(default_factory=PDConfig, metadata={"doc": "PD-only baseline"})
+    mnn: MNNConfig = field(default_factory=MNNConfig, metadata={"doc": "two-layer NN baseline"})
 
 
 def make_controller(name: str, config: ControllersConfig, model: PlantParams, seed: int) -> TrackingController:
@@ -40,4 +42,6 @@ def make_controller(name: str, config: ControllersConfig, model: PlantParams, se
         return DHPController(config.dhp, model, seed)
     if name == "pd":
         return PDController(config.pd, model)
+    if name == "mnn":
+        return MNNController(config.mnn, model, seed)
     raise ValueError(f"unknown controller {name!r}; known controllers: {', '.join(CONTROLLER_NAMES)}")
