@@ -1,0 +1,62 @@
+"""The limit chain and the braking profile."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from controller.arm import JointLimits
+from daemon.limits import LimitChain
+from daemon.motion import BrakingProfile
+from daemon.safety import SafetyConfig
+
+LIM = JointLimits()
+CHAIN = LimitChain(LIM, SafetyConfig(), (0.8, 0.8, 0.8))
+finite = st.floats(-5.0, 5.0)
+anyfloat = st.one_of(finite, st.sampled_from([math.nan, math.inf, -math.inf]))
+
+
+@given(st.tuples(anyfloat, anyfloat, anyfloat), st.tuples(finite, finite, finite), st.tuples(finite, finite, finite),
+       st.tuples(st.booleans(), st.booleans(), st.booleans()))
+@settings(max_examples=400, deadline=None)
+def test_the_chain_output_is_finite_saturated_and_never_pushes_out_or_faster(u, q, qd, homed):
+    r = CHAIN.apply(u, q, qd, homed)
+    for j in range(3):
+        assert math.isfinite(r.u[j]) and abs(r.u[j]) <= 0.8
+        if not math.isfinite(u[j]):
+            assert r.u[j] == 0.0 and r.nonfinite is not None
+        if homed[j] and q[j] > LIM.q_max_rad[j]:
+            assert r.u[j] <= 0.0
+        if homed[j] and q[j] < LIM.q_min_rad[j]:
+            assert r.u[j] >= 0.0
+        if abs(qd[j]) > 1.2 * LIM.v_max_rad_s[j]:
+            assert r.u[j] * qd[j] <= 0.0
+
+
+def test_a_soft_limit_breach_is_reported_only_moving_outward_and_only_when_homed():
+    q = (0.0, LIM.q_max_rad[1] + 0.05, 0.0)
+    assert CHAIN.apply((0, 0.3, 0), q, (0, 0.1, 0), (True, True, True)).soft_limit_breach == 2
+    assert CHAIN.apply((0, 0.3, 0), q, (0, -0.1, 0), (True, True, True)).soft_limit_breach is None
+    assert CHAIN.apply((0, 0.3, 0), q, (0, 0.1, 0), (True, False, True)).soft_limit_breach is None
+
+
+def test_inside_the_limits_the_chain_only_saturates():
+    r = CHAIN.apply((0.5, -2.0, 0.1), (0.0, 0.4, -0.9), (0.1, 0.1, 0.1), (True, True, True))
+    assert r.u == (0.5, -0.8, 0.1) and r.saturated == (False, True, False)
+
+
+@given(st.tuples(finite, finite, finite), st.floats(0.1, 1.0))
+@settings(max_examples=200, deadline=None)
+def test_braking_stays_within_the_limits_and_ends_at_rest(v0, frac):
+    p = BrakingProfile((0.0, 0.4, -0.9), v0, LIM, frac)
+    for t in np.linspace(0.0, p.duration_s + 0.1, 50):
+        q, qd, qdd = p.sample(float(t))
+        assert np.all(np.abs(qd) <= np.array(LIM.v_max_rad_s) + 1e-12)
+        assert np.all(np.abs(qdd) <= frac * np.array(LIM.a_max_rad_s2) + 1e-12)
+    q_end, qd_end, _ = p.sample(p.duration_s + 1.0)
+    assert np.allclose(qd_end, 0.0)
+    # constant deceleration: the distance is v^2 / (2 a) per joint
+    v = np.clip(v0, -1.0, 1.0)
+    assert np.allclose(np.abs(q_end - (0.0, 0.4, -0.9)), v * v / (2 * frac * 3.0), atol=1e-9)
