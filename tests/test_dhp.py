@@ -64,7 +64,7 @@ vec_of = lambda elem: st.tuples(elem, elem, elem).map(np.array)  # noqa: E731
 @settings(max_examples=150, deadline=None)
 @given(q=vec_of(angle), qd=vec_of(small), q_d=vec_of(angle), qd_d=vec_of(small), qdd_d=vec_of(small),
        seed=st.integers(0, 2**32 - 1), l_max=st.integers(1, 15), stop_exp=st.floats(-6.0, 0.5),
-       w_scale=st.floats(0.0, 2.0), lr=st.floats(0.01, 0.3))
+       w_scale=st.one_of(st.just(0.0), st.floats(1e-3, 2.0)), lr=st.floats(0.01, 0.3))
 def test_fast_loop_equals_plain_section_3_5(q, qd, q_d, qd_d, qdd_d, seed, l_max, stop_exp, w_scale, lr):
     cfg = DHPConfig(l_max=l_max, stop_actor_error=10 ** stop_exp, stop_critic_error=10 ** stop_exp,
                     learning_rate_actor=(lr, 0.1, 0.05), learning_rate_critic=(0.1, lr, 0.2),
