@@ -84,7 +84,8 @@ def test_fast_loop_equals_plain_section_3_5(q, qd, q_d, qd_d, qdd_d, seed, l_max
     np.testing.assert_allclose(out.critic_error, e_c, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(out.U_A + out.U_PD + out.U_S + out.U_D, out.u, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(out.weight_norms, np.concatenate((np.linalg.norm(w_a, axis=1),
-                                                                 np.linalg.norm(w_c, axis=1))), rtol=1e-12)
+                                                                 np.linalg.norm(w_c, axis=1))),
+                               rtol=1e-12, atol=1e-150)  # numpy's norm underflows for tiny weights
 
 
 def test_two_iterations_from_zero_weights_by_hand():
