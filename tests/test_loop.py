@@ -1,0 +1,146 @@
+"""The loop itself: clocks, the cycle's order, status snapshots, requests, GC handling."""
+from __future__ import annotations
+
+import gc
+import time
+
+import numpy as np
+import pytest
+
+from support.daemon_rig import DaemonRig, short_move
+
+from controller.arm import ArmConfig
+from controller.factory import ControllersConfig
+from daemon.clock import RealClock, SimClock
+from daemon.loop import ControlLoop, LoopConfig
+from daemon.operator import OperatorRequest
+from daemon.safety import SafetyConfig, State
+from daemon.velocity import VelocityEstimator
+from drivers.loopback import LoopbackDriver
+
+
+def test_sim_clock_advances_exactly_one_period_per_cycle():
+    c = SimClock(0.01)
+    for _ in range(100000):
+        c.wait_next()
+    assert c.now() == 1000.0
+
+
+def test_real_clock_counts_missed_deadlines_and_skips_without_drifting():
+    c = RealClock(0.002)
+    c.wait_next()
+    time.sleep(0.0105)                 # miss about five deadlines
+    tick = c.wait_next()
+    assert tick.missed >= 3
+    due_before = c._due_ns
+    c.wait_next()
+    assert c._due_ns - due_before == c._period_ns          # back on the grid, one period later
+
+
+def test_velocity_estimator_differentiates_and_forgets_a_rezeroed_joint():
+    v = VelocityEstimator(0.01)
+    v.update((0.0, 0.0, 0.0), None, 0.01)
+    assert np.allclose(v.update((0.01, 0.02, -0.01), None, 0.01), (1.0, 2.0, -1.0))
+    v.reset([1])
+    assert np.allclose(v.update((0.02, 5.0, -0.02), None, 0.01), (1.0, 0.0, -1.0))
+    assert np.allclose(v.update((0.03, 5.0, -0.03), (9.0, 9.0, 9.0), 0.01), 9.0)
+
+
+@pytest.fixture
+def rig():
+    r = DaemonRig()
+    yield r
+    r.close()
+
+
+def test_enable_holds_the_measured_pose_and_status_is_published_each_cycle(rig):
+    assert rig.state is State.DISABLED
+    assert rig.request("start").ok
+    s1 = rig.loop.status()
+    rig.cycles(1)
+    s2 = rig.loop.status()
+    assert s2 is not s1 and s2.cycle == s1.cycle + 1
+    assert s2.state == "ENABLED" and s2.homed == (True, True, True)
+    assert np.allclose(rig.loop._profile.sample(0.0)[0], s1.q)
+    d = s2.to_dict()
+    assert d["state"] == "ENABLED" and len(d["q"]) == 3 and d["loop"]["missed_deadlines"] == 0
+    rig.cycles(200)
+    assert np.allclose(rig.sim.q_true, (0.0, 0.4, -0.9), atol=0.15)      # held (PD sag only)
+
+
+def test_a_run_goes_approach_trajectory_stop_and_holds_at_the_end(rig):
+    traj = short_move(rig)
+    assert rig.request("start").ok
+    reply = rig.request("run", trajectory=traj, controller="pd")
+    assert reply.ok and rig.state is State.RUNNING
+    assert rig.request("home").code == "refused"          # busy
+    rig.run_until(lambda: rig.loop.status().run is None, 1000)
+    assert rig.state is State.ENABLED
+    assert rig.loop.status().last_result.end_reason == "finished"
+    assert np.allclose(rig.sim.q_true, traj.end_q, atol=0.15)
+
+
+def test_operator_stop_brakes_and_keeps_holding(rig):
+    assert rig.request("start").ok
+    assert rig.request("run", trajectory=short_move(rig, (0.6, 0.0, 0.0)), controller="pd").ok
+    rig.cycles(160)
+    reply = rig.request("stop")
+    assert reply.ok and rig.state is State.STOPPING
+    rig.run_until(lambda: rig.state is State.ENABLED, 200)
+    assert rig.loop.status().last_result.end_reason == "operator_stop"
+    assert rig.sim.enabled[0]
+    assert rig.request("stop").ok and rig.state is State.DISABLED
+
+
+def test_bad_requests_are_answered_at_once(rig):
+    assert rig.loop.submit(OperatorRequest("fly")).result(timeout=0).code == "bad_request"
+    assert rig.loop.submit(OperatorRequest("run")).result(timeout=0).code == "bad_request"
+    r = rig.loop.submit(OperatorRequest("run", trajectory=short_move(rig), controller="nope")).result(timeout=0)
+    assert r.code == "bad_request" and "nope" in r.message
+
+
+def test_gc_is_frozen_while_powered_and_released_when_disabled():
+    rig = DaemonRig(loop=LoopConfig(gc_freeze=True))
+    try:
+        assert gc.isenabled()
+        rig.request("start")
+        rig.cycles(2)
+        assert not gc.isenabled()
+        rig.request("stop")
+        rig.cycles(2)
+        assert gc.isenabled()
+        rig.request("start")
+        rig.cycles(2)
+    finally:
+        rig.close()
+    assert gc.isenabled()
+
+
+def test_the_loop_period_must_match_the_clock():
+    arm = ArmConfig()
+    clock = SimClock(0.001)
+    with pytest.raises(ValueError, match="period"):
+        ControlLoop(arm=arm, driver=LoopbackDriver(arm, None, clock.now), controllers=ControllersConfig(),
+                    loop=LoopConfig(), safety=SafetyConfig(), clock=clock, run_root=None)
+
+
+def test_run_on_a_real_clock_returns_after_shutdown_from_another_thread():
+    import threading
+
+    arm = ArmConfig()
+    clock = RealClock(0.005)
+    loop = ControlLoop(arm=arm, driver=LoopbackDriver(arm, None, clock.now), controllers=ControllersConfig(),
+                       loop=LoopConfig(period_s=0.005, gc_freeze=False), safety=SafetyConfig(), clock=clock,
+                       run_root=None)
+    loop.open()
+    t = threading.Thread(target=loop.run)
+    t.start()
+    fut = loop.submit(OperatorRequest("start"))
+    assert fut.result(timeout=5).ok
+    n = loop.cycle_count
+    time.sleep(0.05)
+    assert loop.cycle_count > n
+    loop.request_shutdown()
+    t.join(timeout=5)
+    assert not t.is_alive() and loop.finished and loop.state is State.DISABLED
+    loop.close()
