@@ -15,17 +15,45 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from config.files import read_yaml, shipped
+from config.schema import build, merge
 from controller import plant_model
 from controller.arm import Encoders
 from controller.base import Reference
 from controller.factory import ControllersConfig, make_controller
 from controller.indices import QualityIndices, quality_indices
-from controller.trajectory import Trajectory
+from controller.trajectory import Trajectory, from_mapping
 
 H_S = 0.01
 SUBSTEPS = 10
 NOISE_COUNTS = 0.5
 MODEL_ERROR = 1.2
+
+#: What the realism runs change in the shipped settings, for all three controllers alike.  With one
+#: sample of actuator delay the law (19) gives s(k+1) = s(k) - K_D' s(k-1) + ... (K_D' = 1.2 K_D
+#: with the 20 % model error), stable only for K_D' < 1: the shipped K_D = 1.2 diverges, 0.6 does not.
+#: DHP's learning rates of 0.1 diverge there too (0.07 diverges, 0.05 chatters); 0.03 runs clean.
+REALISM_OVERRIDES = {
+    "dhp": {"gains": {"k_d": [0.6, 0.6, 0.6]}, "learning_rate_actor": [0.03] * 3,
+            "learning_rate_critic": [0.03] * 3},
+    "pd": {"gains": {"k_d": [0.6, 0.6, 0.6]}},
+    "mnn": {"gains": {"k_d": [0.6, 0.6, 0.6]}},
+}
+
+
+def shipped_config(realism: bool = False) -> ControllersConfig:
+    """The settings of config/controllers/*.yaml, with :data:`REALISM_OVERRIDES` if ``realism``."""
+    data = {}
+    for name in ("dhp", "pd", "mnn"):
+        path = shipped(f"controllers/{name}.yaml")
+        plain = read_yaml(path)
+        data[name] = merge(plain, REALISM_OVERRIDES[name]) if realism else plain
+    return build(ControllersConfig, data, source="config/controllers")
+
+
+def paper_trajectory() -> Trajectory:
+    """The article's scenario, config/trajectories/paper.yaml."""
+    return from_mapping(read_yaml(shipped("trajectories/paper.yaml")))
 
 
 @dataclass
@@ -46,8 +74,11 @@ class LoopResult:
 def run_scenario(name: str, trajectory: Trajectory, *, config: ControllersConfig | None = None,
                  realism: bool = False, seed: int = 0, variant: plant_model.Variant = "H2",
                  duration_s: float | None = None) -> LoopResult:
-    """Run controller ``name`` along ``trajectory`` from rest at its start; indices over every step."""
-    config = config or ControllersConfig()
+    """Run controller ``name`` along ``trajectory`` from rest at its start; indices over every step.
+
+    ``config`` defaults to the shipped settings (with the realism overrides if ``realism``).
+    """
+    config = config or shipped_config(realism)
     nominal = plant_model.nominal_params(variant)
     loaded = plant_model.load_params(variant)
     model = nominal.scaled(MODEL_ERROR) if realism else nominal
