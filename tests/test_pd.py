@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from config.files import read_yaml, shipped
 from config.schema import ConfigError, build
 from controller.base import ControllerDiverged, Reference
 from controller.pd import PDConfig, PDController, TrackingGains
@@ -65,3 +66,13 @@ def test_non_finite_input_is_a_typed_error_not_a_command():
 def test_gains_outside_the_stable_range_are_rejected_with_the_key():
     with pytest.raises(ConfigError, match=r"gains\.k_d\[1\]"):
         build(PDConfig, {"gains": {"k_d": [1.2, 2.5, 1.2]}})
+
+
+def test_shipped_yaml_builds_and_all_three_controllers_share_the_gains():
+    from controller.dhp import DHPConfig
+    from controller.mnn import MNNConfig
+
+    configs = {name: build(cls, read_yaml(shipped(f"controllers/{name}.yaml")))
+               for name, cls in (("pd", PDConfig), ("dhp", DHPConfig), ("mnn", MNNConfig))}
+    assert configs["pd"] == PDConfig()
+    assert configs["pd"].gains == configs["dhp"].gains == configs["mnn"].gains == TrackingGains()
