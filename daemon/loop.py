@@ -171,6 +171,7 @@ class ControlLoop:
         self._prev_time: float | None = None
         self._prev_dev_time: float | None = None
         self._freeze_cycles = [0, 0, 0]
+        self._freeze_window = safety.freeze_window_cycles(self.h)
         self._u_written = np.zeros(3)
         self._estop_sent = False
         self._cycle_since_enable = 0
@@ -400,7 +401,7 @@ class ControlLoop:
             pushing = abs(self._u_written[j] - g[j]) > self.safety.encoder_freeze_u
             if pushing and fb.counts[j] == self._prev_counts[j]:
                 self._freeze_cycles[j] += 1
-                if self._freeze_cycles[j] >= self.safety.encoder_freeze_cycles:
+                if self._freeze_cycles[j] >= self._freeze_window:
                     self._fault("encoder_freeze", f"joint {j + 1}: |u - G| > {self.safety.encoder_freeze_u:g} "
                                                   f"for {self._freeze_cycles[j]} cycles without a count",
                                 now, joint=j + 1)
@@ -866,7 +867,8 @@ class ControlLoop:
             return
         powered = self._machine.state in POWERED
         if powered and not self._gc_frozen:
-            gc.collect()
+            # No collect here: a full collection can take longer than the device watchdog.
+            # Collections happen while DISABLED, where nothing moves.
             gc.freeze()
             gc.disable()
             self._gc_frozen = True

@@ -27,6 +27,7 @@ See docs/safety.md for the table in prose and every fault with its category.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass, field
 
 from config.schema import spec
@@ -166,8 +167,8 @@ class SafetyConfig:
                                       doc="an angle change beyond factor * v_max * period (+ the floor) in one cycle is a jump")
     encoder_jump_floor_rad: float = spec(0.002, ge=0.0, le=0.1,
                                          doc="added to the jump threshold so quantisation and noise never trip it")
-    encoder_freeze_cycles: int = spec(10, ge=2, le=10000,
-                                      doc="cycles with |u - G^(q)| large and no count change that make a freeze")
+    encoder_freeze_s: float = spec(0.1, gt=0.0, le=10.0,
+                                   doc="time with |u - G^(q)| large and no count change that makes a freeze (at least 2 cycles)")
     encoder_freeze_u: float = spec(0.4, gt=0.0, le=1.0,
                                    doc="|u - G^(q)| [-] (drive beyond gravity holding) counted as large for the freeze check")
     velocity_limit_factor: float = spec(1.2, ge=1.0, le=3.0,
@@ -193,6 +194,10 @@ class SafetyConfig:
                                          doc="back-off travel (and travel off a switch closed at start) after which homing fails")
     homing_ready_speed_fraction: float = spec(0.3, gt=0.0, le=1.0,
                                               doc="move to the ready pose after homing: fraction of v_max and a_max")
+
+    def freeze_window_cycles(self, period_s: float) -> int:
+        """``encoder_freeze_s`` in whole cycles of ``period_s`` (at least 2)."""
+        return max(2, math.ceil(self.encoder_freeze_s / period_s - 1e-9))
 
     def following_error_limit(self, joint: int, qd_ref: float) -> float:
         """The following-error limit [rad] of ``joint`` (0-based) at reference speed ``qd_ref`` [rad/s]."""

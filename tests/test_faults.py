@@ -79,7 +79,7 @@ def test_encoder_freeze_is_detected_within_two_cycles_of_the_freeze_window(rig):
     rig.sim.faults.freeze(2)
     n = rig.run_until(lambda: rig.state is State.FAULT, 300)
     _category0_same_cycle(rig, "encoder_freeze")
-    window = rig.loop.safety.encoder_freeze_cycles
+    window = rig.loop.safety.freeze_window_cycles(rig.loop.h)
     assert n >= window
     rig.loop.drain_telemetry()
     data = rig.loop.last_session.data()
@@ -150,7 +150,7 @@ def test_stalled_joint_stops_the_arm_and_latches(rig):
     assert kinds & {"encoder_freeze", "following_error", "device_fault"}, kinds
     rig.run_until(lambda: rig.state is State.FAULT, 300)
     assert rig.applied().tolist() == [0.0, 0.0, 0.0]
-    assert n <= rig.loop.safety.encoder_freeze_cycles + 40
+    assert n <= rig.loop.safety.freeze_window_cycles(rig.loop.h) + 40
     _recover(rig)
 
 

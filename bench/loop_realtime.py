@@ -1,0 +1,105 @@
+"""The control loop at 1 kHz on the real clock with the DHP controller on loopback, beside a bare
+Python sleep loop measured in the same run.  Prints one JSON object.
+
+    .venv/bin/python bench/loop_realtime.py [--seconds 10] [--period-ms 1] [--controller dhp]
+
+The loop runs a trajectory (the article's paper.yaml, approach included) with the chosen
+controller; the statistics cover every cycle: deadline misses (and their rate), wake-up lateness
+and execution time p50 / p99 / max.  The bare loop sleeps to the same absolute deadlines with
+``time.sleep`` and does nothing else: the floor the machine and Python impose.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from config.files import read_yaml, shipped  # noqa: E402
+from controller.arm import ArmConfig  # noqa: E402
+from controller.factory import CONTROLLER_NAMES, ControllersConfig  # noqa: E402
+from controller.trajectory import from_mapping  # noqa: E402
+from daemon.clock import RealClock  # noqa: E402
+from daemon.loop import ControlLoop, LoopConfig  # noqa: E402
+from daemon.operator import OperatorRequest  # noqa: E402
+from daemon.safety import SafetyConfig  # noqa: E402
+from drivers.loopback import LoopbackDriver, LoopbackOptions  # noqa: E402
+from drivers.sim_arm import SimArmOptions  # noqa: E402
+
+
+def _stats(lateness: np.ndarray, misses: int, cycles: int, exec_s: np.ndarray | None = None) -> dict:
+    out = {"cycles": cycles, "missed_deadlines": misses, "miss_rate": misses / max(1, cycles + misses),
+           "lateness_p50_us": float(np.percentile(lateness, 50) * 1e6),
+           "lateness_p99_us": float(np.percentile(lateness, 99) * 1e6),
+           "lateness_max_us": float(lateness.max() * 1e6)}
+    if exec_s is not None:
+        out.update({"exec_p50_us": float(np.percentile(exec_s, 50) * 1e6),
+                    "exec_p99_us": float(np.percentile(exec_s, 99) * 1e6),
+                    "exec_max_us": float(exec_s.max() * 1e6)})
+    return out
+
+
+def bare_sleep_loop(period_s: float, seconds: float) -> dict:
+    """Absolute deadlines with time.sleep and nothing else."""
+    clock = RealClock(period_s)
+    n = int(seconds / period_s)
+    lateness = np.zeros(n)
+    misses = 0
+    for i in range(n):
+        tick = clock.wait_next()
+        lateness[i] = tick.lateness_s
+        misses += tick.missed
+    return _stats(lateness, misses, n)
+
+
+def control_loop(period_s: float, seconds: float, controller: str) -> dict:
+    arm = ArmConfig()
+    traj = from_mapping(read_yaml(shipped("trajectories/paper.yaml")))
+    clock = RealClock(period_s)
+    driver = LoopbackDriver(arm, LoopbackOptions(sim=SimArmOptions(initial_q_rad=tuple(traj.start_q),  # type: ignore[arg-type]
+                                                                   absolute_encoders=True)), clock.now)
+    cfg = LoopConfig(period_s=period_s, telemetry_chunk_cycles=1000, telemetry_buffer_cycles=20000,
+                     overrun_fault_count=100000, stats_window_cycles=int(seconds / period_s) + 10)
+    loop = ControlLoop(arm=arm, driver=driver, controllers=ControllersConfig(), loop=cfg, safety=SafetyConfig(),
+                       clock=clock, run_root=None)
+    loop.open()
+    # Both requests are taken in the first cycle (preparing the run happens here, before the loop
+    # runs: the device watchdog would trip if the loop paused between an enable and the run).
+    loop.submit(OperatorRequest("start", source="bench"))
+    loop.submit(OperatorRequest("run", trajectory=traj, controller=controller, source="bench"))
+    n0 = loop.cycle_count
+    t_end = time.monotonic() + seconds
+    loop.run(until=lambda: time.monotonic() >= t_end)
+    timing = loop._timing
+    m = min(timing.n, len(timing.lateness))
+    state = loop.state.name
+    faults = [f"{f.kind}: {f.cause}" for f in loop.status().faults]
+    loop.close()
+    out = _stats(timing.lateness[:m], timing.missed, loop.cycle_count - n0, timing.exec[:m])
+    out.update({"state_at_end": state, "faults": faults, "overruns": timing.overruns})
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=10.0)
+    ap.add_argument("--period-ms", type=float, default=1.0)
+    ap.add_argument("--controller", default="dhp", choices=CONTROLLER_NAMES)
+    a = ap.parse_args()
+    period = a.period_ms / 1000.0
+    bare = bare_sleep_loop(period, a.seconds)
+    loop = control_loop(period, a.seconds, a.controller)
+    print(json.dumps({"bench": "loop_realtime", "period_s": period, "seconds": a.seconds,
+                      "controller": a.controller, "driver": "loopback", "cpus": os.cpu_count(),
+                      "bare_sleep_loop": bare, "control_loop": loop}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
