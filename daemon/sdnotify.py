@@ -37,10 +37,12 @@ class Notifier:
         message = "\n".join(assignments).encode("utf-8", "replace")
         try:
             if self._sock is None:
-                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                # Non-blocking: a manager that does not read (a full queue) must never stall a caller
+                # such as the SIGTERM handler on the loop's thread; the message is dropped instead.
+                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC | socket.SOCK_NONBLOCK)
             self._sock.sendto(message, self._address)
             return True
-        except OSError:
+        except OSError:          # gone, or its queue is full (BlockingIOError)
             self.errors += 1
             return False
 

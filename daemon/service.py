@@ -12,6 +12,7 @@ usage (a one-line message naming what is wrong, no traceback).
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import json
 import signal
 import sys
@@ -73,6 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from daemon import logging_setup
 
     logging_setup.configure(cfg.service.log_level)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)   # kill -USR1: every thread's stack to the log
     return Service(cfg).run()
 
 
@@ -140,7 +142,8 @@ class Service:
             monitor.stop()
             loop.close()
             self.notifier.close()
-        log.info("stopped", exit_code=code, cycles=loop.cycle_count)
+        final = loop.status()
+        log.info("stopped", exit_code=code, cycles=loop.cycle_count, state=final.state, u=list(final.u))
         return code
 
     def _install_signals(self, loop: Any) -> None:
