@@ -4,12 +4,15 @@ offline closed loop as a multiple of real time.  Prints JSON.
     .venv/bin/python bench/controller_step.py [--steps 6000]
 
 Target (docs/controllers.md): DHP step p50 <= 90 us with l_max = 10.  The machine is shared, so
-run it when it is quiet and read p50 (p99 shows the neighbours).
+run it when it is quiet and read p50 (p99 shows the neighbours); ``step_cpu_p50_us`` is the same
+step timed by the thread's CPU clock, which preemption by other processes does not inflate.
+``load_average_1min`` says how busy the machine was.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -37,13 +40,18 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         run_scenario(name, trajectory, config=config, duration_s=args.steps * H_S, step_times_s=times)
         wall = time.perf_counter() - t0
+        cpu: list[float] = []  # the same run timed by this thread's CPU clock: blind to neighbours' preemption
+        run_scenario(name, trajectory, config=config, duration_s=args.steps * H_S, step_times_s=cpu,
+                     clock=time.thread_time)
         us = np.array(times) * 1e6
         report["controllers"][name] = {  # type: ignore[index]
             "step_p50_us": round(float(np.percentile(us, 50)), 1),
             "step_p99_us": round(float(np.percentile(us, 99)), 1),
             "step_mean_us": round(float(us.mean()), 1),
+            "step_cpu_p50_us": round(float(np.percentile(np.array(cpu) * 1e6, 50)), 1),
             "closed_loop_x_real_time": round(args.steps * H_S / wall, 1),
         }
+    report["load_average_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(report, indent=2))
     return 0
 

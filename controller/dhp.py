@@ -36,8 +36,8 @@ import numpy as np
 from config.schema import spec
 from controller import plant_model
 from controller.base import ControlOutput, ControllerDiverged, Reference, TrackingController
-from controller.pd import (TrackingGains, Vec3, additional_signal, require_finite, rows, step_inputs,
-                           to_u_scale, tracking_errors)
+from controller.pd import (TrackingGains, Vec3, mass_rows, pd_base, require_finite, rows, step_inputs, to_u_scale,
+                           tracking_errors)
 from controller.plant_model import PlantParams
 from controller.rvfl import RVFLNet
 
@@ -97,6 +97,9 @@ class DHPConfig:
 
 def supervisory_term(cfg: SupervisoryConfig, s: Vec3) -> tuple[Vec3, tuple[bool, bool, bool]]:
     """u_S = I* (b + sigma) sgn(s) and I* (True where |s_j| >= Phi)."""
+    phi = cfg.phi
+    if -phi < s[0] < phi and -phi < s[1] < phi and -phi < s[2] < phi:
+        return (0.0, 0.0, 0.0), (False, False, False)  # inside the boundary layer: the usual case
     active = (abs(s[0]) >= cfg.phi, abs(s[1]) >= cfg.phi, abs(s[2]) >= cfg.phi)
     u_s = tuple((cfg.b[j] + cfg.sigma) * math.copysign(1.0, s[j]) if active[j] else 0.0 for j in range(3))
     return u_s, active  # type: ignore[return-value]
@@ -235,12 +238,10 @@ class DHPController(TrackingController):
         u_a = [st[0] for st in states]
         require_finite("actor output u_A", u_a)
 
-        kd = gains.k_d
-        y_d = additional_signal(gains, err, x, h)
-        big_a = to_u_scale(self.model, x.q, u_a, h)
-        big_pd = to_u_scale(self.model, x.q, (kd[0] * s[0], kd[1] * s[1], kd[2] * s[2]), h)
-        big_s = to_u_scale(self.model, x.q, u_s, h)
-        big_d = to_u_scale(self.model, x.q, (-y_d[0], -y_d[1], -y_d[2]), h)
+        m = mass_rows(self.model, x.q)
+        big_pd, big_d = pd_base(m, gains, err, x, h)
+        big_a = to_u_scale(m, u_a, h)
+        big_s = to_u_scale(m, u_s, h)
         u = [big_a[j] + big_pd[j] + big_s[j] + big_d[j] for j in range(3)]
         require_finite("u", u)
         self._wa, self._wc = wa, wc  # commit the learning only once everything is known to be sound
@@ -262,7 +263,8 @@ class DHPController(TrackingController):
         """
         a_pd, gamma_a_pd, lr_a, lr_c, decay_a, decay_c, r_j = self._loop_constants[j]
         gamma = self.config.gamma
-        stop_a, stop_c = self.config.stop_actor_error, self.config.stop_critic_error
+        stop_lam1 = self.config.stop_actor_error / gamma  # |e_A| < stop  <=>  |lambda^(s^(k+1))| < stop / gamma
+        stop_c = self.config.stop_critic_error
         wc0 = self._wc[j]
         u_a = sum(map(mul, self._wa[j], s_a))
         sa2 = sum(map(mul, s_a, s_a))
@@ -270,10 +272,13 @@ class DHPController(TrackingController):
         lam0_s = sum(map(mul, s_c0, s_c0))
         target0 = r_j * s_j
         offset = a_pd * s_j - bias_j
+        # -e_A Gamma_A = gamma Gamma_A lambda1: the actor's step along S_A, and along u_A (times |S_A|^2).
+        k_beta_a = lr_a * gamma
+        k_u_a = k_beta_a * sa2
         neurons = list(zip(self._c0[j], self._c1[j], wc0, s_c0))
         tanh = math.tanh
-        alpha_a, beta_a, alpha_c, beta_c = 1.0, 0.0, 1.0, 0.0
-        e_a = e_c = 0.0
+        beta_a, alpha_c, beta_c = 0.0, 1.0, 0.0
+        lam1 = e_c = 0.0
         below: dict[int, _LoopState] = {}
         for it in range(self.config.l_max):
             s1 = offset - u_a  # the predictive model s^(k+1) with the actor of iteration l
@@ -284,18 +289,18 @@ class DHPController(TrackingController):
                 dot_w += w * t
                 dot_s += v * t
             lam1 = alpha_c * dot_w + beta_c * dot_s
-            e_a = -gamma * lam1
             e_c = alpha_c * lam0_w + beta_c * lam0_s - target0 - gamma_a_pd * lam1
-            u_a = decay_a * u_a - lr_a * e_a * sa2
-            alpha_a *= decay_a
-            beta_a = decay_a * beta_a - lr_a * e_a
+            u_a = decay_a * u_a + k_u_a * lam1
+            beta_a = decay_a * beta_a + k_beta_a * lam1
             alpha_c *= decay_c
             beta_c = decay_c * beta_c - lr_c * e_c
-            if abs(e_a) < stop_a and abs(e_c) < stop_c:
-                below[it] = (u_a, alpha_a, beta_a, alpha_c, beta_c, e_a, e_c)
-        return below, (u_a, alpha_a, beta_a, alpha_c, beta_c, e_a, e_c)
+            if -stop_lam1 < lam1 < stop_lam1 and -stop_c < e_c < stop_c:
+                below[it] = (u_a, decay_a ** (it + 1), beta_a, alpha_c, beta_c, -gamma * lam1, e_c)
+        return below, (u_a, decay_a ** self.config.l_max, beta_a, alpha_c, beta_c, -gamma * lam1, e_c)
 
     def _check_weights(self, norms: list[float]) -> None:
+        if max(norms) <= self.config.weight_bound and math.isfinite(sum(norms)):
+            return
         labels = ("actor", "critic")
         for i, v in enumerate(norms):
             who = f"{labels[i // 3]} weights joint {i % 3 + 1}"

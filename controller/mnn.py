@@ -26,8 +26,7 @@ import numpy as np
 
 from config.schema import spec
 from controller.base import ControlOutput, ControllerDiverged, Reference, TrackingController
-from controller.pd import (TrackingGains, additional_signal, require_finite, rows, step_inputs, to_u_scale,
-                           tracking_errors)
+from controller.pd import TrackingGains, mass_rows, pd_base, require_finite, rows, step_inputs, tracking_errors
 from controller.plant_model import PlantParams
 
 Vec2 = tuple[float, float]
@@ -109,10 +108,7 @@ class MNNController(TrackingController):
         z_norm = math.sqrt(float((w * w).sum() + (v * v).sum()))
         u_robust = -cfg.robust_gain * (z_norm + cfg.robust_bound) * s
 
-        kd = gains.k_d
-        y_d = additional_signal(gains, err, x_in, h)
-        big_pd = to_u_scale(self.model, x_in.q, (kd[0] * err.s[0], kd[1] * err.s[1], kd[2] * err.s[2]), h)
-        big_d = to_u_scale(self.model, x_in.q, (-y_d[0], -y_d[1], -y_d[2]), h)
+        big_pd, big_d = pd_base(mass_rows(self.model, x_in.q), gains, err, x_in, h)
         u = np.add(big_pd, big_d) + u_nn + u_robust
         require_finite("u", u.tolist())
 

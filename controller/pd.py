@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -44,8 +45,7 @@ class PDConfig:
     gains: TrackingGains = field(default_factory=TrackingGains, metadata={"doc": "K_D and Lambda"})
 
 
-@dataclass(frozen=True)
-class TrackingErrors:
+class TrackingErrors(NamedTuple):
     """e [rad], e2 [rad/s], s [rad/s] as float tuples (hot path) for one step."""
 
     e: Vec3
@@ -53,8 +53,7 @@ class TrackingErrors:
     s: Vec3
 
 
-@dataclass(frozen=True)
-class StepInputs:
+class StepInputs(NamedTuple):
     """One step's measurements and reference as float tuples (the hot paths work on floats)."""
 
     q: Vec3
@@ -107,11 +106,31 @@ def additional_signal(gains: TrackingGains, err: TrackingErrors, x: StepInputs, 
     return (h * (a[0] - lam[0] * err.e2[0]), h * (a[1] - lam[1] * err.e2[1]), h * (a[2] - lam[2] * err.e2[2]))
 
 
-def to_u_scale(model: PlantParams, q: Sequence[float], v: Sequence[float], h: float) -> Vec3:
-    """-(1/h) M^(q) v: a term of the bracket of (19) in the u scale."""
-    m = plant_model.mass_times(model, q, v)
+MassRows = list[list[float]]
+
+
+def mass_rows(model: PlantParams, q: Sequence[float]) -> MassRows:
+    """M^(q) as a nested list, evaluated once per step for every product with it."""
+    return plant_model.mass_matrix(model, q).tolist()
+
+
+def to_u_scale(m: MassRows, v: Sequence[float], h: float) -> Vec3:
+    """-(1/h) M^ v: a term of the bracket of (19) in the u scale."""
     k = -1.0 / h
-    return (k * m[0], k * m[1], k * m[2])
+    m0, m1, m2 = m
+    return (k * (m0[0] * v[0] + m0[1] * v[1] + m0[2] * v[2]),
+            k * (m1[0] * v[0] + m1[1] * v[1] + m1[2] * v[2]),
+            k * (m2[0] * v[0] + m2[1] * v[1] + m2[2] * v[2]))
+
+
+def pd_base(m: MassRows, gains: TrackingGains, err: TrackingErrors, x: StepInputs, h: float) -> tuple[Vec3, Vec3]:
+    """The parts every controller shares, in the u scale: U_PD = -(1/h) M^ K_D s and
+    U_D = (1/h) M^ Y_D = M^ (q''_d - Lambda e2)."""
+    kd = gains.k_d
+    s = err.s
+    y_d = additional_signal(gains, err, x, h)
+    return (to_u_scale(m, (kd[0] * s[0], kd[1] * s[1], kd[2] * s[2]), h),
+            to_u_scale(m, (-y_d[0], -y_d[1], -y_d[2]), h))
 
 
 def require_finite(quantity: str, values: Sequence[float]) -> None:
@@ -152,10 +171,7 @@ class PDController(TrackingController):
         x = step_inputs(q, qd, ref, h)
         gains = self.config.gains
         err = tracking_errors(gains, x)
-        kd = gains.k_d
-        u_pd = to_u_scale(self.model, x.q, (kd[0] * err.s[0], kd[1] * err.s[1], kd[2] * err.s[2]), h)
-        y_d = additional_signal(gains, err, x, h)
-        u_d = to_u_scale(self.model, x.q, (-y_d[0], -y_d[1], -y_d[2]), h)
+        u_pd, u_d = pd_base(mass_rows(self.model, x.q), gains, err, x, h)
         u = (u_pd[0] + u_d[0], u_pd[1] + u_d[1], u_pd[2] + u_d[2])
         require_finite("u", u)
         return ControlOutput(u=vec(u), U_A=zeros3(), U_PD=vec(u_pd), U_S=zeros3(), U_D=vec(u_d),

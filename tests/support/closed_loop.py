@@ -12,6 +12,7 @@ differenced counts / h, one sample of actuator delay, and a controller model 20 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,12 +75,13 @@ class LoopResult:
 
 def run_scenario(name: str, trajectory: Trajectory, *, config: ControllersConfig | None = None,
                  realism: bool = False, seed: int = 0, variant: plant_model.Variant = "H2",
-                 duration_s: float | None = None, step_times_s: list[float] | None = None) -> LoopResult:
+                 duration_s: float | None = None, step_times_s: list[float] | None = None,
+                 clock: Callable[[], float] = time.perf_counter) -> LoopResult:
     """Run controller ``name`` along ``trajectory`` from rest at its start; indices over every step.
 
     ``config`` defaults to the shipped settings (with the realism overrides if ``realism``).
     ``duration_s`` may exceed the trajectory's (it then holds its end); ``step_times_s``, if given,
-    receives the execution time of every controller step (for bench/, never for assertions).
+    receives the execution time of every controller step by ``clock`` (for bench/, never for assertions).
     """
     config = config or shipped_config(realism)
     nominal = plant_model.nominal_params(variant)
@@ -111,9 +113,9 @@ def run_scenario(name: str, trajectory: Trajectory, *, config: ControllersConfig
         if step_times_s is None:
             out = ctrl.step(q_meas, qd_meas, ref, H_S)
         else:
-            t0 = time.perf_counter()
+            t0 = clock()
             out = ctrl.step(q_meas, qd_meas, ref, H_S)
-            step_times_s.append(time.perf_counter() - t0)
+            step_times_s.append(clock() - t0)
         u_applied = u_pending if realism else out.u
         u_pending = out.u
         load = trajectory.load_active(t)
