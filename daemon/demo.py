@@ -1,0 +1,108 @@
+"""`make demo`: a real scorbotd on the loopback plant, driven through scorbotctl's client code.
+
+Starts ``scorbotd`` (a subprocess, the shipped loopback deployment, a temporary socket and run
+directory: no root, no hardware), then runs the operator sequence start -> home -> run paper
+--controller dhp --wait (the article's 45 s scenario in real time), prints the quality indices
+beside the article's Table 1, stops, sends SIGTERM and checks the daemon exits cleanly.
+Exit 0 when every step succeeded; otherwise 1 with a message naming the step.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from daemon import cli
+from daemon.cli import Client, DaemonUnreachable
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class DemoFailed(RuntimeError):
+    """A step of the demo did not succeed; the message names it."""
+
+
+def say(text: str) -> None:
+    print(f"[demo] {text}", flush=True)
+
+
+def start_daemon(workdir: Path, controller_log: Path) -> tuple[subprocess.Popen, Path]:
+    sock = workdir / "scorbotd.sock"
+    args = [sys.executable, "-m", "daemon.service", "--socket", str(sock), "--run-dir", str(workdir / "runs")]
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("SCORBOT_", "NOTIFY_", "WATCHDOG_"))}
+    proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=controller_log.open("wb"))
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise DemoFailed(f"scorbotd exited with {proc.returncode} at start; see {controller_log}")
+        try:
+            with Client(sock, timeout_s=5.0) as c:
+                if c.request("ping").ok:
+                    return proc, sock
+        except DaemonUnreachable:
+            time.sleep(0.1)
+    proc.kill()
+    raise DemoFailed("scorbotd did not answer on its socket within 60 s")
+
+
+def step(sock: Path, *argv: str) -> None:
+    say("scorbotctl " + " ".join(argv))
+    code = cli.main([*argv, "--socket", str(sock)])
+    if code != 0:
+        raise DemoFailed(f"'scorbotctl {' '.join(argv)}' exited with {code}")
+
+
+def run_demo(controller: str, trajectory: str, keep: Path | None) -> int:
+    workdir = keep or Path(tempfile.mkdtemp(prefix="scorbot-demo-"))
+    workdir.mkdir(parents=True, exist_ok=True)
+    log_path = workdir / "scorbotd.log"
+    say(f"starting scorbotd on the loopback plant (work dir {workdir}, log {log_path})")
+    proc, sock = start_daemon(workdir, log_path)
+    try:
+        step(sock, "status")
+        step(sock, "start")
+        say("homing every joint on its switch (shoulder, elbow, base): about half a minute")
+        step(sock, "home", "--wait")
+        say(f"tracking '{trajectory}' with {controller} in real time (the paper scenario lasts 45 s)")
+        step(sock, "run", trajectory, "--controller", controller, "--wait")
+        step(sock, "runs")
+        step(sock, "stop")
+    finally:
+        say("SIGTERM to scorbotd")
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+        try:
+            code = proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            raise DemoFailed("scorbotd did not stop within 60 s of SIGTERM") from None
+    if code != 0:
+        raise DemoFailed(f"scorbotd exited with {code} after SIGTERM; see {log_path}")
+    say(f"scorbotd stopped cleanly; runs and log kept in {workdir}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m daemon.demo", description=__doc__.splitlines()[0])
+    p.add_argument("--controller", choices=("dhp", "pd", "mnn"), default="dhp")
+    p.add_argument("--trajectory", default="paper", help="shipped name or YAML file (default: paper)")
+    p.add_argument("--keep", type=Path, help="work directory to keep (default: a new temporary one)")
+    args = p.parse_args(argv)
+    try:
+        return run_demo(args.controller, args.trajectory, args.keep)
+    except DemoFailed as exc:
+        print(f"[demo] FAILED: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("[demo] interrupted", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
