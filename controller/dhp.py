@@ -27,9 +27,11 @@ and checks this one against it.
 """
 from __future__ import annotations
 
+import functools
 import math
-from operator import mul
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from operator import mul
 
 import numpy as np
 
@@ -111,6 +113,54 @@ def predicted_bias(model: PlantParams, q: np.ndarray, qd: np.ndarray, h: float) 
     return (h * m_inv_b[0], h * m_inv_b[1], h * m_inv_b[2])
 
 
+def _inner_loop_source(n: int) -> str:
+    """Python source of the inner loop of one joint with the n critic sigmoids written out.
+
+    The arithmetic is that of paper-model.md 3.5 in the fast form of the module docstring; writing
+    the n neurons out (instead of a loop over them) saves about a third of the step time.  The
+    sums run left to right from the first neuron, exactly as a loop would add them.
+    """
+    idx = range(n)
+    unpack = lambda name: ", ".join(f"{name}{i}" for i in idx) + ("," if n == 1 else "")  # noqa: E731
+    lines = [
+        "def inner_loop(c0, c1, w, v, offset, u_a, lam0_w, lam0_s, target0, gamma_a_pd, decay_a, k_u_a,",
+        "               k_beta_a, decay_c, lr_c, stop_lam1, stop_c, l_max, gamma, tanh=math.tanh):",
+        f"    {unpack('c0_')} = c0",
+        f"    {unpack('c1_')} = c1",
+        f"    {unpack('w')} = w",
+        f"    {unpack('v')} = v",
+        "    beta_a = 0.0",
+        "    alpha_c = 1.0",
+        "    beta_c = 0.0",
+        "    lam1 = e_c = 0.0",
+        "    below = {}",
+        "    for it in range(l_max):",
+        "        s1 = offset - u_a",  # the predictive model s^(k+1) with the actor of iteration l
+    ]
+    lines += [f"        t{i} = tanh(c0_{i} + c1_{i} * s1)" for i in idx]
+    lines += [
+        "        lam1 = alpha_c * (" + " + ".join(f"w{i} * t{i}" for i in idx) + ") + beta_c * ("
+        + " + ".join(f"v{i} * t{i}" for i in idx) + ")",
+        "        e_c = alpha_c * lam0_w + beta_c * lam0_s - target0 - gamma_a_pd * lam1",
+        "        u_a = decay_a * u_a + k_u_a * lam1",
+        "        beta_a = decay_a * beta_a + k_beta_a * lam1",
+        "        alpha_c *= decay_c",
+        "        beta_c = decay_c * beta_c - lr_c * e_c",
+        "        if -stop_lam1 < lam1 < stop_lam1 and -stop_c < e_c < stop_c:",
+        "            below[it] = (u_a, decay_a ** (it + 1), beta_a, alpha_c, beta_c, -gamma * lam1, e_c)",
+        "    return below, (u_a, decay_a ** l_max, beta_a, alpha_c, beta_c, -gamma * lam1, e_c)",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+@functools.lru_cache(maxsize=None)
+def _inner_loop_kernel(n: int) -> Callable[..., tuple[dict[int, _LoopState], _LoopState]]:
+    """The compiled :func:`_inner_loop_source` for n neurons (once per n)."""
+    namespace: dict[str, object] = {"math": math}
+    exec(compile(_inner_loop_source(n), f"<dhp inner loop, {n} neurons>", "exec"), namespace)  # noqa: S102
+    return namespace["inner_loop"]  # type: ignore[return-value]
+
+
 class DHPController(TrackingController):
     """The DHP tracking controller: 3 actor and 3 critic RVFL nets, zero initial output weights.
 
@@ -153,6 +203,7 @@ class DHPController(TrackingController):
              1.0 - config.k_actor * config.learning_rate_actor[j],
              1.0 - config.k_critic * config.learning_rate_critic[j], config.r[j])
             for j in range(3)]
+        self._kernel = _inner_loop_kernel(n)
         self._wa: list[list[float]] = [[0.0] * n for _ in range(3)]
         self._wc: list[list[float]] = [[0.0] * n for _ in range(3)]
 
@@ -262,41 +313,20 @@ class DHPController(TrackingController):
         stop) by iteration, and the state after the last iteration.  ``bias_j`` is Y^_fj + u_Sj.
         """
         a_pd, gamma_a_pd, lr_a, lr_c, decay_a, decay_c, r_j = self._loop_constants[j]
-        gamma = self.config.gamma
-        stop_lam1 = self.config.stop_actor_error / gamma  # |e_A| < stop  <=>  |lambda^(s^(k+1))| < stop / gamma
-        stop_c = self.config.stop_critic_error
+        cfg = self.config
+        gamma = cfg.gamma
         wc0 = self._wc[j]
-        u_a = sum(map(mul, self._wa[j], s_a))
         sa2 = sum(map(mul, s_a, s_a))
-        lam0_w = sum(map(mul, wc0, s_c0))
-        lam0_s = sum(map(mul, s_c0, s_c0))
-        target0 = r_j * s_j
-        offset = a_pd * s_j - bias_j
-        # -e_A Gamma_A = gamma Gamma_A lambda1: the actor's step along S_A, and along u_A (times |S_A|^2).
-        k_beta_a = lr_a * gamma
-        k_u_a = k_beta_a * sa2
-        neurons = list(zip(self._c0[j], self._c1[j], wc0, s_c0))
-        tanh = math.tanh
-        beta_a, alpha_c, beta_c = 0.0, 1.0, 0.0
-        lam1 = e_c = 0.0
-        below: dict[int, _LoopState] = {}
-        for it in range(self.config.l_max):
-            s1 = offset - u_a  # the predictive model s^(k+1) with the actor of iteration l
-            dot_w = 0.0
-            dot_s = 0.0
-            for c0, c1, w, v in neurons:
-                t = tanh(c0 + c1 * s1)
-                dot_w += w * t
-                dot_s += v * t
-            lam1 = alpha_c * dot_w + beta_c * dot_s
-            e_c = alpha_c * lam0_w + beta_c * lam0_s - target0 - gamma_a_pd * lam1
-            u_a = decay_a * u_a + k_u_a * lam1
-            beta_a = decay_a * beta_a + k_beta_a * lam1
-            alpha_c *= decay_c
-            beta_c = decay_c * beta_c - lr_c * e_c
-            if -stop_lam1 < lam1 < stop_lam1 and -stop_c < e_c < stop_c:
-                below[it] = (u_a, decay_a ** (it + 1), beta_a, alpha_c, beta_c, -gamma * lam1, e_c)
-        return below, (u_a, decay_a ** self.config.l_max, beta_a, alpha_c, beta_c, -gamma * lam1, e_c)
+        k_beta_a = lr_a * gamma  # -e_A Gamma_A = gamma Gamma_A lambda1: the actor's step along S_A ...
+        return self._kernel(
+            self._c0[j], self._c1[j], wc0, s_c0,
+            a_pd * s_j - bias_j,                     # s^(k+1) = this - u_A
+            sum(map(mul, self._wa[j], s_a)),         # u_A(0)
+            sum(map(mul, wc0, s_c0)),                # W_C(0) . S_C0
+            sum(map(mul, s_c0, s_c0)),               # |S_C0|^2
+            r_j * s_j, gamma_a_pd, decay_a, k_beta_a * sa2, k_beta_a, decay_c, lr_c,
+            cfg.stop_actor_error / gamma,            # |e_A| < stop  <=>  |lambda1| < stop / gamma
+            cfg.stop_critic_error, cfg.l_max, gamma)
 
     def _check_weights(self, norms: list[float]) -> None:
         if max(norms) <= self.config.weight_bound and math.isfinite(sum(norms)):

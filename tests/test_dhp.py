@@ -64,15 +64,16 @@ vec_of = lambda elem: st.tuples(elem, elem, elem).map(np.array)  # noqa: E731
 @settings(max_examples=150, deadline=None)
 @given(q=vec_of(angle), qd=vec_of(small), q_d=vec_of(angle), qd_d=vec_of(small), qdd_d=vec_of(small),
        seed=st.integers(0, 2**32 - 1), l_max=st.integers(1, 15), stop_exp=st.floats(-6.0, 0.5),
-       w_scale=st.one_of(st.just(0.0), st.floats(1e-3, 2.0)), lr=st.floats(0.01, 0.3))
-def test_fast_loop_equals_plain_section_3_5(q, qd, q_d, qd_d, qdd_d, seed, l_max, stop_exp, w_scale, lr):
-    cfg = DHPConfig(l_max=l_max, stop_actor_error=10 ** stop_exp, stop_critic_error=10 ** stop_exp,
+       w_scale=st.one_of(st.just(0.0), st.floats(1e-3, 2.0)), lr=st.floats(0.01, 0.3),
+       n=st.sampled_from([8, 8, 8, 1, 3, 12]))
+def test_fast_loop_equals_plain_section_3_5(q, qd, q_d, qd_d, qdd_d, seed, l_max, stop_exp, w_scale, lr, n):
+    cfg = DHPConfig(n_neurons=n, l_max=l_max, stop_actor_error=10 ** stop_exp, stop_critic_error=10 ** stop_exp,
                     learning_rate_actor=(lr, 0.1, 0.05), learning_rate_critic=(0.1, lr, 0.2),
                     gains=TrackingGains((1.0, 0.7, 1.5), (1.2, 0.9, 1.4)), r=(1.0, 2.0, 0.5),
                     supervisory=SupervisoryConfig(phi=0.8))
     ctrl = DHPController(cfg, MODEL, seed)
     rng = np.random.default_rng(seed)
-    ctrl.set_weights(w_scale * rng.uniform(-1, 1, (3, 8)), w_scale * rng.uniform(-1, 1, (3, 8)))
+    ctrl.set_weights(w_scale * rng.uniform(-1, 1, (3, n)), w_scale * rng.uniform(-1, 1, (3, n)))
     ref = Reference(q_d, qd_d, qdd_d)
     u, w_a, w_c, e_a, e_c, iterations = reference_step(ctrl, q, qd, ref, H)
     out = ctrl.step(q, qd, ref, H)
