@@ -7,7 +7,7 @@ Per joint j an actor RVFL net gives u_Aj and a critic RVFL net approximates lamb
 
 At each control step k the internal loop (3.5) runs for l = 0 .. l_max-1:
 
-    s^(k+1) = (I - K_D) s - Y^_f - u_A - u_S             Y^_f = h M^-1 (C q' + F + G)  (nominal model)
+    s^(k+1) = (I - K_D) s - Y^_f - u_A - u_S        Y^_f = h M^-1 (C q' + F + G)  (the controller's model)
     e_A = -gamma lambda^(s^(k+1));              W_A <- W_A - Gamma_A e_A S_A  - k_A Gamma_A W_A
     e_C = lambda^(s) - R s - gamma (I - K_D) lambda^(s^(k+1));
                                                 W_C <- W_C - Gamma_C e_C S_C0 - k_C Gamma_C W_C
@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import functools
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from operator import mul
 
@@ -102,12 +102,12 @@ def supervisory_term(cfg: SupervisoryConfig, s: Vec3) -> tuple[Vec3, tuple[bool,
     phi = cfg.phi
     if -phi < s[0] < phi and -phi < s[1] < phi and -phi < s[2] < phi:
         return (0.0, 0.0, 0.0), (False, False, False)  # inside the boundary layer: the usual case
-    active = (abs(s[0]) >= cfg.phi, abs(s[1]) >= cfg.phi, abs(s[2]) >= cfg.phi)
+    active = (abs(s[0]) >= phi, abs(s[1]) >= phi, abs(s[2]) >= phi)
     u_s = tuple((cfg.b[j] + cfg.sigma) * math.copysign(1.0, s[j]) if active[j] else 0.0 for j in range(3))
     return u_s, active  # type: ignore[return-value]
 
 
-def predicted_bias(model: PlantParams, q: np.ndarray, qd: np.ndarray, h: float) -> Vec3:
+def predicted_bias(model: PlantParams, q: Sequence[float], qd: Sequence[float], h: float) -> Vec3:
     """Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md 2.4, eq. 8)."""
     m_inv_b = plant_model.inverse_mass_times(model, q, plant_model.bias_forces(model, q, qd))
     return (h * m_inv_b[0], h * m_inv_b[1], h * m_inv_b[2])
@@ -281,7 +281,7 @@ class DHPController(TrackingController):
             states = [run[1] for run in runs]
 
         wa, wc = [], []
-        for j, (u_a_j, alpha_a, beta_a, alpha_c, beta_c, _, _) in enumerate(states):
+        for j, (_, alpha_a, beta_a, alpha_c, beta_c, _, _) in enumerate(states):
             wa.append([alpha_a * w + beta_a * v for w, v in zip(self._wa[j], s_a[j])])
             wc.append([alpha_c * w + beta_c * v for w, v in zip(self._wc[j], s_c0[j])])
         norms = [math.hypot(*w) for w in wa + wc]
