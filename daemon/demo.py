@@ -32,9 +32,11 @@ def say(text: str) -> None:
     print(f"[demo] {text}", flush=True)
 
 
-def start_daemon(workdir: Path, controller_log: Path) -> tuple[subprocess.Popen, Path]:
+def start_daemon(workdir: Path, controller_log: Path, *extra_args: str) -> tuple[subprocess.Popen, Path]:
+    """A scorbotd subprocess on the loopback deployment; returns once it answers ping."""
     sock = workdir / "scorbotd.sock"
-    args = [sys.executable, "-m", "daemon.service", "--socket", str(sock), "--run-dir", str(workdir / "runs")]
+    args = [sys.executable, "-m", "daemon.service", "--socket", str(sock), "--run-dir", str(workdir / "runs"),
+            *extra_args]
     env = {k: v for k, v in os.environ.items() if not k.startswith(("SCORBOT_", "NOTIFY_", "WATCHDOG_"))}
     proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=controller_log.open("wb"))
     deadline = time.monotonic() + 60.0

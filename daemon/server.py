@@ -18,6 +18,7 @@ import socket
 import stat
 import struct
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,12 +69,14 @@ class CommandHandler:
 
     ``run`` parses and validates the trajectory here, in the client's thread, so the loop only
     swaps references.  A command the loop does not take within ``reply_timeout_s`` gets an
-    ``internal`` reply (the loop is stuck or gone); the daemon keeps serving.
+    ``internal`` reply (the loop is stuck or gone); the daemon keeps serving.  ``status_period_s``
+    (the loop period) paces a client that polls status faster than the loop publishes it.
     """
 
     def __init__(self, loop: LoopPort, *, arm: ArmConfig, run_root: Path | None,
-                 reply_timeout_s: float = 5.0) -> None:
+                 reply_timeout_s: float = 5.0, status_period_s: float = 0.0) -> None:
         self.loop, self.arm, self.run_root, self.reply_timeout_s = loop, arm, run_root, reply_timeout_s
+        self.status_period_s = status_period_s
         self._status_cache: tuple[Any, dict[str, Any]] | None = None
 
     def __call__(self, request: Request, peer: Peer) -> Reply:
@@ -88,9 +91,14 @@ class CommandHandler:
         return self._submit(OperatorRequest(request.cmd, peer_uid=peer.uid, source="socket"), request, peer)
 
     def _status_dict(self) -> dict[str, Any]:
-        # Polling faster than the loop publishes re-serves the same dict instead of rebuilding it.
+        # A client asking again before the loop has published a new snapshot waits one period
+        # (sleeping, without the GIL) instead of spinning: polling "as fast as it can" then costs
+        # the loop nothing (bench/status_polling.py), and the dict is built once per snapshot.
         snap = self.loop.status()
         cached = self._status_cache
+        if cached is not None and cached[0] is snap and self.status_period_s > 0:
+            time.sleep(self.status_period_s)
+            snap = self.loop.status()
         if cached is None or cached[0] is not snap:
             cached = (snap, protocol.plain_json(snap.to_dict()))
             self._status_cache = cached
@@ -135,14 +143,11 @@ class CommandHandler:
         return Reply(answer.ok, answer.code, answer.message, dict(answer.data), request.id)
 
 
-def _run_entry(entry: Any) -> dict[str, Any]:
-    if isinstance(entry, (str, Path)):
-        return {"run_dir": str(entry), "name": Path(entry).name}
-    if hasattr(entry, "to_dict"):
-        return protocol.plain_json(entry.to_dict())
-    if hasattr(entry, "__dataclass_fields__"):
-        return protocol.plain_json({k: getattr(entry, k) for k in entry.__dataclass_fields__})
-    return protocol.plain_json(entry)
+def _run_entry(summary: Any) -> dict[str, Any]:
+    """A daemon.telemetry.RunSummary as plain data with the directory's ``name``."""
+    data = protocol.plain_json(summary.to_dict())
+    data["name"] = Path(data["path"]).name
+    return data
 
 
 # --------------------------------------------------------------------------- the socket

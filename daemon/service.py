@@ -102,7 +102,8 @@ class Service:
             print(f"scorbotd: bad configuration: {exc}", file=sys.stderr)
             return EXIT_CONFIG
         svc = cfg.service
-        handler = CommandHandler(loop, arm=cfg.arm, run_root=run_dir, reply_timeout_s=svc.reply_timeout_s)
+        handler = CommandHandler(loop, arm=cfg.arm, run_root=run_dir, reply_timeout_s=svc.reply_timeout_s,
+                                 status_period_s=cfg.loop.period_s)
         server = OperatorServer(cfg.socket_path(), handler, mode=svc.socket_mode_bits, group=svc.socket_group,
                                 max_clients=svc.max_clients, idle_timeout_s=svc.client_idle_timeout_s)
         self._install_signals(loop)
