@@ -16,6 +16,7 @@ driver:
 controllers:
   pd: ../controllers/pd.yaml
   dhp: ../controllers/dhp.yaml
+  mnn: ../controllers/mnn.yaml
 loop:
   period_s: 0.01               # the article's h = 0.01 s
 safety: {}

@@ -11,6 +11,7 @@ driver:
 controllers:
   pd: ../controllers/pd.yaml
   dhp: ../controllers/dhp.yaml
+  mnn: ../controllers/mnn.yaml
 loop:
   period_s: 0.01
 safety: {}
