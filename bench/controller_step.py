@@ -25,6 +25,34 @@ from controller.factory import CONTROLLER_NAMES  # noqa: E402
 from tests.support.closed_loop import H_S, paper_trajectory, run_scenario, shipped_config  # noqa: E402
 
 
+def plain_numpy_comparison(config, steps: int = 400) -> dict[str, float]:
+    """The fast DHP step against the literal numpy section 3.5 of tests/test_dhp.py on the same
+    inputs, interleaved, so that the ratio holds however busy the shared machine is."""
+    from controller.base import Reference
+    from controller.dhp import DHPController
+    from controller.plant_model import nominal_params
+    from tests.test_dhp import reference_step
+
+    fast = DHPController(config.dhp, nominal_params(), seed=0)
+    plain = DHPController(config.dhp, nominal_params(), seed=0)
+    rng = np.random.default_rng(0)
+    t_fast, t_plain = [], []
+    for _ in range(steps):
+        q = np.array([0.0, 0.4, -0.9]) + rng.normal(0, 0.05, 3)
+        ref = Reference(q + rng.normal(0, 0.01, 3), rng.normal(0, 0.2, 3), rng.normal(0, 1.0, 3))
+        qd = rng.normal(0, 0.2, 3)
+        t0 = time.perf_counter()
+        fast.step(q, qd, ref, H_S)
+        t1 = time.perf_counter()
+        reference_step(plain, q, qd, ref, H_S)
+        t2 = time.perf_counter()
+        t_fast.append(t1 - t0)
+        t_plain.append(t2 - t1)
+    p50_fast, p50_plain = float(np.median(t_fast)) * 1e6, float(np.median(t_plain)) * 1e6
+    return {"fast_p50_us": round(p50_fast, 1), "plain_numpy_p50_us": round(p50_plain, 1),
+            "speedup": round(p50_plain / p50_fast, 2)}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=6000, help="control steps per controller (>= 5000)")
@@ -51,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             "step_cpu_p50_us": round(float(np.percentile(np.array(cpu) * 1e6, 50)), 1),
             "closed_loop_x_real_time": round(args.steps * H_S / wall, 1),
         }
+    report["dhp_vs_plain_numpy"] = plain_numpy_comparison(config)
     report["load_average_1min"] = round(os.getloadavg()[0], 2)
     print(json.dumps(report, indent=2))
     return 0
