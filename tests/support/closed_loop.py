@@ -34,10 +34,12 @@ MODEL_ERROR = 1.2
 #: What the realism runs change in the shipped settings, for all three controllers alike.  With one
 #: sample of actuator delay the law (19) gives s(k+1) = s(k) - K_D' s(k-1) + ... (K_D' = 1.2 K_D
 #: with the 20 % model error), stable only for K_D' < 1: the shipped K_D = 1.2 diverges, 0.6 does not.
-#: DHP's learning rates of 0.1 diverge there too (0.07 diverges, 0.05 chatters); 0.03 runs clean.
+#: DHP's learning rates of 0.1 diverge there too (0.07 diverges, 0.05 chatters); 0.04 is the best
+#: clean value of a sweep (0.01-0.04, gamma 0.2-0.9, R 0.5-2).  The MNN keeps its F = 8 (10 runs
+#: clean, 20 diverges), a comparable margin.
 REALISM_OVERRIDES = {
-    "dhp": {"gains": {"k_d": [0.6, 0.6, 0.6]}, "learning_rate_actor": [0.03] * 3,
-            "learning_rate_critic": [0.03] * 3},
+    "dhp": {"gains": {"k_d": [0.6, 0.6, 0.6]}, "learning_rate_actor": [0.04] * 3,
+            "learning_rate_critic": [0.04] * 3},
     "pd": {"gains": {"k_d": [0.6, 0.6, 0.6]}},
     "mnn": {"gains": {"k_d": [0.6, 0.6, 0.6]}},
 }
