@@ -9,7 +9,9 @@ What this reconstruction reproduces (docs/controllers.md has the figures):
 - DHP starts from zero weights and its weight norms stay bounded through the load changes.
 What it does not: a fairly tuned MNN is as good as DHP here, so "MNN > DHP" fails on some
 indices, nominal and realism; those two tests are strict xfails that say so (they turn into
-failures the day the claim holds, so that someone looks).
+failures the day the claim holds, so that someone looks).  Realism uses the gains and DHP learning
+rates of tests/support/closed_loop.REALISM_OVERRIDES: the shipped K_D diverges with one sample of
+actuator delay.
 """
 from __future__ import annotations
 
@@ -93,8 +95,8 @@ def test_nominal_all_paper_claims(nominal):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="with delay, quantisation and a 20 % model error the MNN tracks "
-                                       "better than DHP here (docs/controllers.md)")
+@pytest.mark.xfail(strict=True, reason="with delay, quantisation and a 20 % model error the MNN has the "
+                                       "smaller e_max on joints 2 and 3 here (docs/controllers.md)")
 def test_realism_all_paper_claims(realism):
     assert_paper_claims(indices_of(realism), realism=True)
 
