@@ -63,7 +63,10 @@ class Client:
     def request(self, cmd: str, args: dict[str, Any] | None = None) -> Reply:
         self._next_id += 1
         try:
-            self._sock.sendall(protocol.encode_request(cmd, args, self._next_id))
+            try:
+                self._sock.sendall(protocol.encode_request(cmd, args, self._next_id))
+            except BrokenPipeError:
+                pass          # the daemon may have answered and closed (too many clients): read it
             while b"\n" not in self._buf:
                 chunk = self._sock.recv(1 << 16)
                 if not chunk:

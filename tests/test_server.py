@@ -153,12 +153,23 @@ def test_client_cap_refuses_the_extra_client(served) -> None:
     try:
         for s in held:
             assert ask(s, protocol.encode_request("ping"))["ok"]
-        with connect(server) as extra:
-            reply = ask(extra, protocol.encode_request("ping"))
+        with connect(server) as extra:                    # answered without asking, then closed
+            reply = json.loads(extra.makefile("rb").readline())
             assert reply["code"] == "refused" and "too many clients" in reply["message"]
+        code, _, err = _ctl_status(server.path)            # scorbotctl shows the daemon's reason
+        assert code == 1 and "too many clients" in err
     finally:
         for s in held:
             s.close()
+
+
+def _ctl_status(path: Path) -> tuple[int, str, str]:
+    import io
+
+    from daemon import cli
+
+    out, err = io.StringIO(), io.StringIO()
+    return cli.main(["status", "--socket", str(path)], out, err), out.getvalue(), err.getvalue()
 
 
 def test_many_clients_at_once(served) -> None:
