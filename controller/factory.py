@@ -8,7 +8,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from controller.base import TrackingController
+from controller.delay_compensation import DelayCompensated
 from controller.dhp import DHPConfig, DHPController
+from controller.hold import HoldController
 from controller.mnn import MNNConfig, MNNController
 from controller.pd import PDConfig, PDController
 from controller.plant_model import PlantParams
@@ -25,7 +27,8 @@ class ControllersConfig:
     mnn: MNNConfig = field(default_factory=MNNConfig, metadata={"doc": "two-layer NN baseline"})
 
 
-def make_controller(name: str, config: ControllersConfig, model: PlantParams, seed: int) -> TrackingController:
+def make_controller(name: str, config: ControllersConfig, model: PlantParams, seed: int,
+                    delay_steps: int = 0, differenced_velocity: bool = False) -> TrackingController:
     """A fresh controller (zero output weights) called ``name``.
 
     Args:
@@ -34,14 +37,37 @@ def make_controller(name: str, config: ControllersConfig, model: PlantParams, se
         model: the controller's model of the plant (M^ and Y^_f): nominal parameters, or
             deliberately wrong ones for realism runs (``PlantParams.scaled(1.2)``).
         seed: seeds the random input weights of the networks (unused by PD).
+        delay_steps: a known actuator delay in periods; > 0 wraps the controller in
+            :class:`~controller.delay_compensation.DelayCompensated`.
+        differenced_velocity: the measured velocity is a backward difference of positions
+            (used by the delay compensation's prediction).
 
     Raises:
-        ValueError: ``name`` is not a known controller.
+        ValueError: ``name`` is not a known controller, or delay_steps < 0.
     """
+    ctrl: TrackingController
     if name == "dhp":
-        return DHPController(config.dhp, model, seed)
-    if name == "pd":
-        return PDController(config.pd, model)
-    if name == "mnn":
-        return MNNController(config.mnn, model, seed)
-    raise ValueError(f"unknown controller {name!r}; known controllers: {', '.join(CONTROLLER_NAMES)}")
+        ctrl, gains = DHPController(config.dhp, model, seed), config.dhp.gains
+    elif name == "pd":
+        ctrl, gains = PDController(config.pd, model), config.pd.gains
+    elif name == "mnn":
+        ctrl, gains = MNNController(config.mnn, model, seed), config.mnn.gains
+    else:
+        raise ValueError(f"unknown controller {name!r}; known controllers: {', '.join(CONTROLLER_NAMES)}")
+    return _compensated(ctrl, model, delay_steps, gains.lambda_, differenced_velocity)
+
+
+def make_hold_controller(config: ControllersConfig, model: PlantParams, delay_steps: int = 0,
+                         differenced_velocity: bool = False) -> TrackingController:
+    """The daemon's holding / braking / homing law (controller/hold.py) with the PD gains."""
+    return _compensated(HoldController(config.pd, model), model, delay_steps, config.pd.gains.lambda_,
+                        differenced_velocity)
+
+
+def _compensated(ctrl: TrackingController, model: PlantParams, delay_steps: int,
+                 lambda_: tuple[float, float, float], differenced_velocity: bool) -> TrackingController:
+    if delay_steps < 0:
+        raise ValueError(f"delay_steps must be >= 0, got {delay_steps}")
+    if not delay_steps:
+        return ctrl
+    return DelayCompensated(ctrl, model, delay_steps, lambda_, differenced_velocity)

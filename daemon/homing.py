@@ -17,7 +17,7 @@ longer than ``max_search_rad``, a joint taking longer than ``timeout_s``, a back
 longer than ``homing_backoff_max_rad``) end the sequence with a reason; the loop latches the
 category-1 fault "homing_failed".
 
-The sequence only produces references (tracked by the PD law in the loop) and tells the loop
+The sequence only produces references (tracked by the hold law in the loop) and tells the loop
 when to zero; it does no I/O.  All angles are calibrated angles [rad] (raw encoder angle plus
 the joint's offset, which is 0 before the joint is homed).
 """
@@ -140,7 +140,7 @@ class HomingSequence:
             return self._fail(ref, f"joint {j + 1}: homing took longer than {h.timeout_s:g} s (phase {self._phase})")
         travel = abs(float(ref.q[j]) - self._travel_start)
         # back-off and leave are judged on the measured travel: the slow reference may lead an
-        # arm that the PD law holds softly against gravity and friction.
+        # arm that the hold law holds softly against gravity and friction.
         travel_meas = abs(float(q[j]) - self._meas_start)
         profile_done = t - self._t_profile >= self._profile.duration_s
         if self._phase == "leave":

@@ -13,8 +13,9 @@ caller's thread (:meth:`ControlLoop.submit` builds the controller and the teleme
 telemetry rows go into preallocated buffers drained by a writer thread, and the status is a
 frozen snapshot published by one reference assignment.
 
-Which law drives the arm: the PD law (controller/pd.py, with the controller's model) holds and
-brakes in ENABLED, HOMING, STOPPING and during the approach to a trajectory's start; the chosen
+Which law drives the arm: the hold law (controller/hold.py: the PD law plus the model's gravity,
+with the controller's model) holds and brakes in ENABLED, HOMING, STOPPING and during the
+approach to a trajectory's start; the chosen
 tracking controller (built fresh, zero weights) runs the trajectory itself (phase 2).
 """
 from __future__ import annotations
@@ -36,7 +37,7 @@ from config.schema import spec, to_plain
 from controller import plant_model
 from controller.arm import ArmConfig
 from controller.base import ControlOutput, ControllerError, Reference, TrackingController
-from controller.factory import ControllersConfig, make_controller
+from controller.factory import ControllersConfig, make_controller, make_hold_controller
 from controller.trajectory import Trajectory, point_to_point
 from daemon.clock import Clock, Tick
 from daemon.homing import HomingSequence
@@ -75,6 +76,9 @@ class LoopConfig:
     velocity_filter_hz: float = spec(0.0, ge=0.0, le=5000.0,
                                      doc="low-pass cutoff of the differentiated velocity (0: plain difference)")
     stats_window_cycles: int = spec(1024, ge=16, le=1_000_000, doc="recent cycles the timing statistics cover")
+    controller_delay_cycles: int = spec(0, ge=0, le=10,
+                                        doc="actuator delay [cycles] every law compensates by predicting the state "
+                                            "(controller/delay_compensation.py); 0: none")
 
 
 @dataclass
@@ -146,7 +150,8 @@ class ControlLoop:
             "safety": to_plain(safety), "driver": driver.name}
         self.keep_telemetry = keep_telemetry
         self.model = plant_model.nominal_params(arm.plant_variant).scaled(loop.model_param_scale)
-        self._holder = make_controller("pd", controllers, self.model, loop.seed)
+        self._holder = make_hold_controller(controllers, self.model, loop.controller_delay_cycles,
+                                            not driver.measures_velocity)
         self._limits = LimitChain(arm.limits, safety, driver.u_limit)
         self._velocity = VelocityEstimator(self.h, loop.velocity_filter_hz)
         self._machine = SafetyMachine()
@@ -259,13 +264,15 @@ class ControlLoop:
                     return fut
                 name = request.controller or "dhp"
                 try:
-                    pending.controller = make_controller(name, self.controllers, self.model, self.config.seed)
+                    pending.controller = make_controller(name, self.controllers, self.model, self.config.seed,
+                                                         self.config.controller_delay_cycles,
+                                                         not self.driver.measures_velocity)
                 except ValueError as exc:
                     fut.set_result(OperatorReply.bad_request(str(exc)))
                     return fut
                 pending.session = self._begin_session(request.trajectory.name, name, pending.controller)
             elif request.kind == "home":
-                pending.session = self._begin_session("homing", "pd", self._holder)
+                pending.session = self._begin_session("homing", "hold", self._holder)
         except OSError as exc:
             fut.set_result(OperatorReply.internal(f"cannot create the run directory: {exc}"))
             return fut
@@ -557,7 +564,7 @@ class ControlLoop:
         elif kind == "home":
             self._homing = HomingSequence(self.arm, self.safety, self._q, now)
             self._phase = PHASE_HOMING
-            self._start_session(p.session, "homing", "pd")
+            self._start_session(p.session, "homing", "hold")
         elif kind == "run":
             assert p.request.trajectory is not None and p.controller is not None
             traj = p.request.trajectory

@@ -3,7 +3,7 @@
 States (``State``; the telemetry stores the integer code):
 
     DISABLED  power off, outputs zero.  Where the daemon starts and where a reset leads.
-    ENABLED   power on, holding the pose measured when it was entered (PD law).
+    ENABLED   power on, holding the pose measured when it was entered (hold law).
     HOMING    the homing sequence is moving one joint at a time.
     RUNNING   approach to the trajectory start, then tracking with the chosen controller.
     STOPPING  a controlled stop along a braking profile, PD holding; ends in ENABLED (category 2)

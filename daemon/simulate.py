@@ -11,7 +11,8 @@ Two settings:
 - nominal (``realism=False``): the article's numerical test: an ideal velocity sensor
   (``report_velocity``), no noise, no delay, the controller's model = the plant's parameters;
 - ``realism=True``: the settings of :data:`REALISM` (count noise, velocity from differentiated
-  counts, one cycle of actuator delay, a 20 % model error).
+  counts, one cycle of actuator delay that every law compensates by predicting the state, a 20 % model
+  error).
 """
 from __future__ import annotations
 
@@ -42,7 +43,8 @@ class Realism:
 
     noise_counts: float = 0.5           # Gaussian encoder count noise (std)
     report_velocity: bool = False       # the loop differentiates counts (daemon/velocity.py)
-    actuator_delay_cycles: int = 1      # the command takes effect one write later
+    actuator_delay_cycles: int = 1      # the command takes effect one write later ...
+    controller_delay_cycles: int = 1    # ... and every law knows it and predicts the state
     model_param_scale: float = 1.2      # the controller's model is 20 % off the plant
 
 
@@ -98,8 +100,10 @@ def run_scenario(trajectory: Trajectory, controller: str, *, arm: ArmConfig, con
             (a fault, named with its cause).
     """
     base = loop or LoopConfig()
-    loop_cfg = dataclasses.replace(base, seed=seed,
-                                   model_param_scale=REALISM.model_param_scale if realism else base.model_param_scale)
+    loop_cfg = dataclasses.replace(base, seed=seed)
+    if realism:
+        loop_cfg = dataclasses.replace(loop_cfg, model_param_scale=REALISM.model_param_scale,
+                                       controller_delay_cycles=REALISM.controller_delay_cycles)
     safety = safety or SafetyConfig()
     clock = SimClock(loop_cfg.period_s)
     driver = scenario_driver(trajectory, arm, seed=seed, realism=realism, clock=clock)

@@ -162,6 +162,13 @@ class Driver(ABC):
         """Make the present position of the given joints (1-based) read as 0 counts."""
 
     @property
+    def measures_velocity(self) -> bool:
+        """True when :attr:`Feedback.qd_rad_s` is a measured velocity; False (every real encoder
+        device) means the daemon differentiates positions, which gives the velocity at the
+        middle of the last period."""
+        return False
+
+    @property
     def u_limit(self) -> Vec3:
         """The largest |u| per joint this driver will pass on (the limit chain's saturation)."""
         return self.arm.limits.u_max

@@ -74,6 +74,10 @@ class LoopbackDriver(Driver):
         self._pending: deque[tuple[float, float, float]] = deque()
 
     @property
+    def measures_velocity(self) -> bool:
+        return self.options.report_velocity
+
+    @property
     def sim(self) -> SimArm:
         """The simulated arm behind this driver (fault injection via ``sim.faults``)."""
         return self._sim
