@@ -1,16 +1,17 @@
-"""The daemon's holding law: the PD law of paper-model.md 4.2 plus the model's gravity.
+"""The daemon's own law for holding, braking, homing and approach moves.
 
-The article's PD controller has no integral action, so holding a pose with it leaves a gravity
-sag of about 0.04 rad on the shoulder and the elbow (G h / (M K_D Lambda)).  That is its honest
-behaviour as a *tracking baseline*, and ``controller/pd.py`` keeps it.  For holding, braking,
-homing and the approach to a trajectory's start the daemon wants the arm where it was told, so
-this law adds the feed-forward G^(q) from the controller's model of the plant:
+The article's PD controller has no integral action and no model feed-forward, so holding a pose
+with it leaves a gravity sag of about 0.04 rad on the shoulder and the elbow
+(G h / (M K_D Lambda)), and it lags behind moves by friction.  That is its honest behaviour as
+a *tracking baseline*, and ``controller/pd.py`` keeps it.  For the daemon's own motions the arm
+should go where it is told, so this law adds the bias forces of the controller's model at the
+reference velocity:
 
-    u = -(1/h) M^ [K_D s - Y_D] + G^(q)
+    u = -(1/h) M^ [K_D s - Y_D] + C^(q, q'_d) q'_d + F^(q'_d) + G^(q)
 
-G^ is reported as part of U_D (the signals computed from the reference and the measurement), so
-the parts still add up to u.  With an exact model the sag vanishes; with a 20 % model error it
-shrinks five-fold.
+At rest (q'_d = 0) the feed-forward is the gravity G^(q) alone.  It is reported as part of U_D
+(the signals computed from the reference and the measurement), so the parts still add up to u.
+With an exact model the sag vanishes; with a 20 % model error it shrinks five-fold.
 """
 from __future__ import annotations
 
@@ -22,13 +23,13 @@ from controller.pd import PDController
 
 
 class HoldController(PDController):
-    """PD law plus gravity feed-forward; deterministic, nothing learned."""
+    """PD law plus model feed-forward; deterministic, nothing learned."""
 
     name = "hold"
 
     def step(self, q: np.ndarray, qd: np.ndarray, ref: Reference, h: float) -> ControlOutput:
         out = super().step(q, qd, ref, h)
-        g = plant_model.gravity(self.model, q)
-        out.u = out.u + g
-        out.U_D = out.U_D + g
+        feed_forward = np.array(plant_model.bias_forces(self.model, q, ref.qd))
+        out.u = out.u + feed_forward
+        out.U_D = out.U_D + feed_forward
         return out

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import sys
 import time
@@ -356,6 +357,13 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: Text
     except KeyboardInterrupt:
         print(f"\nscorbotctl: {args.command} interrupted (the daemon carries on; scorbotctl stop to stop)", file=err)
         return EXIT_REFUSED
+    except BrokenPipeError:
+        # The reader went away (`scorbotctl status | head`): not an error of ours.  Point stdout
+        # at /dev/null so the interpreter's final flush does not raise again.
+        if out is sys.stdout:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_OK
     finally:
         ctl.close()
 
