@@ -81,7 +81,11 @@ def load_params(variant: Variant = "H2") -> PlantParams:
 
 @dataclass(frozen=True)
 class _Coeffs:
-    """p mapped to roles: inertia (i1..i4, m22x, m33x), gravity (ga, gb times g), friction."""
+    """p mapped to roles: inertia (i1..i4, m22x, m33x), gravity (ga, gb times g), friction.
+
+    ``i23``, ``i4x2`` and ``m33`` are sums and products the formulas below use every time,
+    computed once; each equals the expression it replaces to the last bit (same operands, same
+    order), so the hot path gives the same floats as the formulas written out."""
 
     i1: float
     i2: float
@@ -93,6 +97,9 @@ class _Coeffs:
     ggb: float
     visc: tuple[float, float, float]
     coul: tuple[float, float, float]
+    i23: float = 0.0
+    i4x2: float = 0.0
+    m33: float = 0.0
 
     @staticmethod
     def of(params: PlantParams) -> "_Coeffs":
@@ -103,43 +110,45 @@ class _Coeffs:
         else:  # H1: p7 is a reflected drive inertia of joints 2 and 3; gravity uses p5, p6
             m22x, m33x, ga, gb = p[6], p[6], p[4], p[5]
         return _Coeffs(p[0], p[1], p[2], p[3], m22x, m33x, g * ga, g * gb,
-                       (p[7], p[8], p[9]), (p[10], p[11], p[12]))
+                       (p[7], p[8], p[9]), (p[10], p[11], p[12]),
+                       p[1] + p[2], 2.0 * p[3], p[2] + m33x)
 
 
 def _sgn(x: float) -> float:
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
-def _mass_entries(c: _Coeffs, q2: float, q3: float) -> tuple[float, float, float, float]:
-    """M11, M22, M23 (= M32), M33; every other entry is zero."""
-    c2 = math.cos(q2)
-    c23 = math.cos(q2 + q3)
-    c3 = math.cos(q3)
-    m11 = c.i1 + c.i2 * c2 * c2 + c.i3 * c23 * c23 + 2.0 * c.i4 * c2 * c23
-    m22 = c.i2 + c.i3 + 2.0 * c.i4 * c3 + c.m22x
+def _mass_entries(c: _Coeffs, c2: float, c23: float, c3: float) -> tuple[float, float, float, float]:
+    """M11, M22, M23 (= M32), M33 from cos q2, cos(q2 + q3), cos q3; every other entry is zero."""
+    m11 = c.i1 + c.i2 * c2 * c2 + c.i3 * c23 * c23 + c.i4x2 * c2 * c23
+    m22 = c.i23 + c.i4x2 * c3 + c.m22x
     m23 = c.i3 + c.i4 * c3
-    m33 = c.i3 + c.m33x
-    return m11, m22, m23, m33
+    return m11, m22, m23, c.m33
 
 
-def _bias(c: _Coeffs, q2: float, q3: float, v1: float, v2: float, v3: float) -> tuple[float, float, float]:
-    """C(q, q') q' + F(q') + G(q) (paper-model.md 1.3)."""
+def _mass_at(c: _Coeffs, q: Sequence[float]) -> tuple[float, float, float, float]:
+    q2, q3 = q[1], q[2]
+    return _mass_entries(c, math.cos(q2), math.cos(q2 + q3), math.cos(q3))
+
+
+def _bias(c: _Coeffs, q2: float, q3: float, c2: float, c23: float,
+          v1: float, v2: float, v3: float) -> tuple[float, float, float]:
+    """C(q, q') q' + F(q') + G(q) (paper-model.md 1.3), given cos q2 and cos(q2 + q3)."""
     s3 = math.sin(q3)
     s23 = math.sin(q2 + q3)
-    c2 = math.cos(q2)
-    c23 = math.cos(q2 + q3)
-    a = c.i2 * math.sin(2.0 * q2) + c.i3 * math.sin(2.0 * q2 + 2.0 * q3) + 2.0 * c.i4 * math.sin(2.0 * q2 + q3)
+    t2 = 2.0 * q2
+    a = c.i2 * math.sin(t2) + c.i3 * math.sin(t2 + 2.0 * q3) + c.i4x2 * math.sin(t2 + q3)
     b = (c.i3 * c23 + c.i4 * c2) * s23
     p4s3 = c.i4 * s3
-    cq1 = -v1 * (a * v2 + 2.0 * b * v3)
-    cq2 = 0.5 * a * v1 * v1 - p4s3 * (2.0 * v2 * v3 + v3 * v3)
-    cq3 = b * v1 * v1 + p4s3 * v2 * v2
-    f1 = c.visc[0] * v1 + c.coul[0] * _sgn(v1)
-    f2 = c.visc[1] * v2 + c.coul[1] * _sgn(v2)
-    f3 = c.visc[2] * v3 + c.coul[2] * _sgn(v3)
-    g2 = c.gga * c2 + c.ggb * c23
+    visc, coul = c.visc, c.coul
+    # sgn(v) written out: this runs 40 times per simulated 10 ms
+    f1 = visc[0] * v1 + coul[0] * (1.0 if v1 > 0.0 else (-1.0 if v1 < 0.0 else 0.0))
+    f2 = visc[1] * v2 + coul[1] * (1.0 if v2 > 0.0 else (-1.0 if v2 < 0.0 else 0.0))
+    f3 = visc[2] * v3 + coul[2] * (1.0 if v3 > 0.0 else (-1.0 if v3 < 0.0 else 0.0))
     g3 = c.ggb * c23
-    return cq1 + f1, cq2 + f2 + g2, cq3 + f3 + g3
+    return (-v1 * (a * v2 + 2.0 * b * v3) + f1,
+            0.5 * a * v1 * v1 - p4s3 * (2.0 * v2 * v3 + v3 * v3) + f2 + (c.gga * c2 + g3),
+            b * v1 * v1 + p4s3 * v2 * v2 + f3 + g3)
 
 
 def _solve(m: tuple[float, float, float, float], r1: float, r2: float, r3: float) -> tuple[float, float, float]:
@@ -149,15 +158,21 @@ def _solve(m: tuple[float, float, float, float], r1: float, r2: float, r3: float
     return r1 / m11, (m33 * r2 - m23 * r3) / det, (m22 * r3 - m23 * r2) / det
 
 
+def _accel(c: _Coeffs, q2: float, q3: float, v1: float, v2: float, v3: float,
+           w1: float, w2: float, w3: float, t1: float, t2: float, t3: float) -> tuple[float, float, float]:
+    """q'' = M^-1 (w - bias - t) on floats: the one hot path of the model (RK4 calls it 4 times a
+    step).  t = 0.0 when there is no disturbance (x - 0.0 is x to the bit)."""
+    c2 = math.cos(q2)
+    c23 = math.cos(q2 + q3)
+    b1, b2, b3 = _bias(c, q2, q3, c2, c23, v1, v2, v3)
+    return _solve(_mass_entries(c, c2, c23, math.cos(q3)), w1 - b1 - t1, w2 - b2 - t2, w3 - b3 - t3)
+
+
 def accel(params: PlantParams, q: Sequence[float], qd: Sequence[float], u: Sequence[float],
           tau_d: Sequence[float] | None = None) -> tuple[float, float, float]:
     """Forward dynamics q'' = M^-1 (u - C q' - F - G - tau_d) as a float tuple (the fast path)."""
-    c = params.coefficients
-    b1, b2, b3 = _bias(c, q[1], q[2], qd[0], qd[1], qd[2])
-    r1, r2, r3 = u[0] - b1, u[1] - b2, u[2] - b3
-    if tau_d is not None:
-        r1, r2, r3 = r1 - tau_d[0], r2 - tau_d[1], r3 - tau_d[2]
-    return _solve(_mass_entries(c, q[1], q[2]), r1, r2, r3)
+    t1, t2, t3 = (0.0, 0.0, 0.0) if tau_d is None else tau_d
+    return _accel(params.coefficients, q[1], q[2], qd[0], qd[1], qd[2], u[0], u[1], u[2], t1, t2, t3)
 
 
 def forward_dynamics(params: PlantParams, q: Sequence[float], qd: Sequence[float], u: Sequence[float],
@@ -168,19 +183,19 @@ def forward_dynamics(params: PlantParams, q: Sequence[float], qd: Sequence[float
 
 def mass_matrix(params: PlantParams, q: Sequence[float]) -> np.ndarray:
     """M(q), 3x3, symmetric positive definite for the nominal parameters under H2 and H1."""
-    m11, m22, m23, m33 = _mass_entries(params.coefficients, q[1], q[2])
+    m11, m22, m23, m33 = _mass_at(params.coefficients, q)
     return np.array([[m11, 0.0, 0.0], [0.0, m22, m23], [0.0, m23, m33]])
 
 
 def mass_times(params: PlantParams, q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
     """M(q) v as a float tuple."""
-    m11, m22, m23, m33 = _mass_entries(params.coefficients, q[1], q[2])
+    m11, m22, m23, m33 = _mass_at(params.coefficients, q)
     return m11 * v[0], m22 * v[1] + m23 * v[2], m23 * v[1] + m33 * v[2]
 
 
 def inverse_mass_times(params: PlantParams, q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
     """M(q)^-1 v as a float tuple."""
-    return _solve(_mass_entries(params.coefficients, q[1], q[2]), v[0], v[1], v[2])
+    return _solve(_mass_at(params.coefficients, q), v[0], v[1], v[2])
 
 
 def coriolis_matrix(params: PlantParams, q: Sequence[float], qd: Sequence[float]) -> np.ndarray:
@@ -213,7 +228,8 @@ def gravity(params: PlantParams, q: Sequence[float]) -> np.ndarray:
 
 def bias_forces(params: PlantParams, q: Sequence[float], qd: Sequence[float]) -> tuple[float, float, float]:
     """C(q, q') q' + F(q') + G(q) as a float tuple."""
-    return _bias(params.coefficients, q[1], q[2], qd[0], qd[1], qd[2])
+    q2, q3 = q[1], q[2]
+    return _bias(params.coefficients, q2, q3, math.cos(q2), math.cos(q2 + q3), qd[0], qd[1], qd[2])
 
 
 def kinetic_energy(params: PlantParams, q: Sequence[float], qd: Sequence[float]) -> float:
@@ -251,30 +267,41 @@ def rk4_step(params: PlantParams, q: Sequence[float], qd: Sequence[float], u: Se
     """
     if substeps < 1:
         raise ValueError("substeps must be at least 1")
-    x = [float(q[0]), float(q[1]), float(q[2]), float(qd[0]), float(qd[1]), float(qd[2])]
+    x = (float(q[0]), float(q[1]), float(q[2]), float(qd[0]), float(qd[1]), float(qd[2]))
+    w = (float(u[0]), float(u[1]), float(u[2]))
+    t = (0.0, 0.0, 0.0) if tau_d is None else (float(tau_d[0]), float(tau_d[1]), float(tau_d[2]))
+    c = params.coefficients
     dt = h / substeps
     for _ in range(substeps):
-        x = _rk4(params, x, u, dt, tau_d)
+        x = _rk4(c, x, w, t, dt)
     return np.array(x[:3]), np.array(x[3:])
 
 
-def _rk4(params: PlantParams, x: list[float], u: Sequence[float], dt: float,
-         tau_d: Sequence[float] | None) -> list[float]:
+def rk4_floats(params: PlantParams, x: tuple[float, float, float, float, float, float],
+               u: tuple[float, float, float], dt: float) -> tuple[float, float, float, float, float, float]:
+    """One classic RK4 step of ``dt`` seconds on the state x = (q1, q2, q3, q'1, q'2, q'3) as
+    floats, u [-] held, no disturbance: the same numbers as ``rk4_step(..., dt, substeps=1)``
+    without the arrays (the simulated arm calls it ten times per simulated 10 ms)."""
+    return _rk4(params.coefficients, x, u, (0.0, 0.0, 0.0), dt)
+
+
+def _rk4(c: _Coeffs, x: tuple[float, ...], w: tuple[float, float, float], t: tuple[float, float, float],
+         dt: float) -> tuple[float, float, float, float, float, float]:
     q1, q2, q3, v1, v2, v3 = x
-    a1 = accel(params, (q1, q2, q3), (v1, v2, v3), u, tau_d)
+    w1, w2, w3 = w
+    t1, t2, t3 = t
     hd = 0.5 * dt
-    k2q = (v1 + hd * a1[0], v2 + hd * a1[1], v3 + hd * a1[2])
-    a2 = accel(params, (q1 + hd * v1, q2 + hd * v2, q3 + hd * v3), k2q, u, tau_d)
-    k3q = (v1 + hd * a2[0], v2 + hd * a2[1], v3 + hd * a2[2])
-    a3 = accel(params, (q1 + hd * k2q[0], q2 + hd * k2q[1], q3 + hd * k2q[2]), k3q, u, tau_d)
-    k4q = (v1 + dt * a3[0], v2 + dt * a3[1], v3 + dt * a3[2])
-    a4 = accel(params, (q1 + dt * k3q[0], q2 + dt * k3q[1], q3 + dt * k3q[2]), k4q, u, tau_d)
+    a1, a2, a3 = _accel(c, q2, q3, v1, v2, v3, w1, w2, w3, t1, t2, t3)
+    k21, k22, k23 = v1 + hd * a1, v2 + hd * a2, v3 + hd * a3
+    b1, b2, b3 = _accel(c, q2 + hd * v2, q3 + hd * v3, k21, k22, k23, w1, w2, w3, t1, t2, t3)
+    k31, k32, k33 = v1 + hd * b1, v2 + hd * b2, v3 + hd * b3
+    c1, c2, c3 = _accel(c, q2 + hd * k22, q3 + hd * k23, k31, k32, k33, w1, w2, w3, t1, t2, t3)
+    k41, k42, k43 = v1 + dt * c1, v2 + dt * c2, v3 + dt * c3
+    d1, d2, d3 = _accel(c, q2 + dt * k32, q3 + dt * k33, k41, k42, k43, w1, w2, w3, t1, t2, t3)
     s = dt / 6.0
-    return [
-        q1 + s * (v1 + 2 * k2q[0] + 2 * k3q[0] + k4q[0]),
-        q2 + s * (v2 + 2 * k2q[1] + 2 * k3q[1] + k4q[1]),
-        q3 + s * (v3 + 2 * k2q[2] + 2 * k3q[2] + k4q[2]),
-        v1 + s * (a1[0] + 2 * a2[0] + 2 * a3[0] + a4[0]),
-        v2 + s * (a1[1] + 2 * a2[1] + 2 * a3[1] + a4[1]),
-        v3 + s * (a1[2] + 2 * a2[2] + 2 * a3[2] + a4[2]),
-    ]
+    return (q1 + s * (v1 + 2 * k21 + 2 * k31 + k41),
+            q2 + s * (v2 + 2 * k22 + 2 * k32 + k42),
+            q3 + s * (v3 + 2 * k23 + 2 * k33 + k43),
+            v1 + s * (a1 + 2 * b1 + 2 * c1 + d1),
+            v2 + s * (a2 + 2 * b2 + 2 * c2 + d2),
+            v3 + s * (a3 + 2 * b3 + 2 * c3 + d3))
