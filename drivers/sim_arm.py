@@ -441,25 +441,42 @@ class SimArm:
     def _integrate(self, span_s: float) -> None:
         n = max(1, math.ceil(span_s / self.options.step_s - 1e-9))
         dt = span_s / n
+        lo1, lo2, lo3 = self._lo
+        hi1, hi2, hi3 = self._hi
+        x = (*self._q, *self._qd)
+        u = tuple(self._applied)
         for _ in range(n):
-            self._rk4_step(dt)
+            x0 = x
+            x = plant_model.rk4_floats(self._params, x0, u, dt)  # type: ignore[arg-type]
+            stalled = self.faults.stalled
+            if (lo1 < x[0] < hi1 and lo2 < x[1] < hi2 and lo3 < x[2] < hi3
+                    and not (stalled[0] or stalled[1] or stalled[2])):
+                # Free motion: no end stop, no locked rotor, so no joint is stalled and the
+                # over-current timers restart (what _constrain does, without the lists).
+                if self._stall_time_s[0] or self._stall_time_s[1] or self._stall_time_s[2]:
+                    self._stall_time_s = [0.0, 0.0, 0.0]
+                continue
+            x = self._constrain(x0, x, dt)
+            u = tuple(self._applied)     # an over-current trip zeroes the output at once
+        self._q, self._qd = list(x[:3]), list(x[3:])
 
-    def _rk4_step(self, dt: float) -> None:
-        q0 = self._q
-        q, qd = plant_model.rk4_step(self._params, q0, self._qd, self._applied, dt, substeps=1)
-        q, qd = q.tolist(), qd.tolist()
+    def _constrain(self, x0: tuple[float, ...], x: tuple[float, ...], dt: float) -> tuple[float, ...]:
+        """Locked rotors and rigid, inelastic end stops after one RK4 step from state ``x0`` to
+        state ``x``; runs the over-current rule.  Returns the constrained state."""
+        q0 = x0
+        q, qd = list(x[:3]), list(x[3:])
         stalled = list(self.faults.stalled)
         for j in range(3):
             if stalled[j]:
                 q[j], qd[j] = q0[j], 0.0
-            elif q[j] <= self._lo[j]:  # rigid, inelastic end stop
+            elif q[j] <= self._lo[j]:
                 q[j], qd[j] = self._lo[j], max(0.0, qd[j])
                 stalled[j] = self._applied[j] < 0.0
             elif q[j] >= self._hi[j]:
                 q[j], qd[j] = self._hi[j], min(0.0, qd[j])
                 stalled[j] = self._applied[j] > 0.0
-        self._q, self._qd = q, qd
         self._check_overcurrent(stalled, dt)
+        return (*q, *qd)
 
     def _check_overcurrent(self, stalled: list[bool], dt: float) -> None:
         o = self.options
