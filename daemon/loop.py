@@ -57,6 +57,12 @@ _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 _NAN3: Vec3 = (math.nan, math.nan, math.nan)
 
 
+def _floats3(v: Any) -> Vec3:
+    """A 3-sequence (tuple, list, numpy array) as a tuple of Python floats."""
+    a, b, c = v
+    return float(a), float(b), float(c)
+
+
 @dataclass(frozen=True)
 class LoopConfig:
     """Timing, real-time settings, telemetry sizes and the controller's model of the plant."""
@@ -165,19 +171,19 @@ class ControlLoop:
         self._cycle = 0
         self._opened = False
         # measurement
-        self._offset = np.zeros(3)
+        self._offset = [0.0, 0.0, 0.0]      # homing offsets [rad]; floats: the cycle adds them per joint
         self._homed = [False, False, False]
         self._q = np.zeros(3)
         self._qd = np.zeros(3)
         self._fb: Feedback | None = None
         self._read_error: str | None = None
-        self._prev_q_raw: np.ndarray | None = None
+        self._prev_q_raw: list[float] | None = None
         self._prev_counts: tuple[int, int, int] | None = None
         self._prev_time: float | None = None
         self._prev_dev_time: float | None = None
         self._freeze_cycles = [0, 0, 0]
         self._freeze_window = safety.freeze_window_cycles(self.h)
-        self._u_written = np.zeros(3)
+        self._u_written: Vec3 = _ZERO3
         self._estop_sent = False
         self._cycle_since_enable = 0
         # activity
@@ -363,14 +369,17 @@ class ControlLoop:
             self._fault("driver_io", f"{type(exc).__name__}: {exc}", now)
             return
         self._fb, self._read_error = fb, None
-        q_raw = np.asarray(fb.q_rad, dtype=float)
-        if not np.isfinite(q_raw).all():
-            j = int(np.flatnonzero(~np.isfinite(q_raw))[0]) + 1
-            self._fault("nonfinite_feedback", f"joint {j} angle {q_raw[j - 1]!r}", now, joint=j)
+        # Floats, not a numpy 3-vector: each of the checks below looks at single joints.
+        r1, r2, r3 = fb.q_rad
+        q_raw = [float(r1), float(r2), float(r3)]
+        if not (math.isfinite(q_raw[0]) and math.isfinite(q_raw[1]) and math.isfinite(q_raw[2])):
+            qa = np.asarray(q_raw)
+            j = int(np.flatnonzero(~np.isfinite(qa))[0]) + 1
+            self._fault("nonfinite_feedback", f"joint {j} angle {qa[j - 1]!r}", now, joint=j)
             return
         if fb.referenced and not all(self._homed):
             self._homed = [True, True, True]
-            self._offset = np.zeros(3)
+            self._offset = [0.0, 0.0, 0.0]
         dt = now - self._prev_time if self._prev_time is not None else self.h
         if self._prev_dev_time is not None:
             ddev = fb.device_time_s - self._prev_dev_time
@@ -380,13 +389,15 @@ class ControlLoop:
         self._freeze_check(fb, now)
         self._prev_q_raw, self._prev_counts = q_raw, fb.counts
         self._prev_time, self._prev_dev_time = now, fb.device_time_s
-        self._q = q_raw + self._offset
+        off = self._offset
+        self._q = np.array((q_raw[0] + off[0], q_raw[1] + off[1], q_raw[2] + off[2]))
         self._qd = self._velocity.update(self._q, fb.qd_rad_s, dt)
-        if not np.isfinite(self._qd).all():
+        qd = self._qd
+        if not (math.isfinite(qd[0]) and math.isfinite(qd[1]) and math.isfinite(qd[2])):
             self._fault("nonfinite_feedback", "velocity not finite", now)
             self._qd = np.zeros(3)
 
-    def _jump_check(self, q_raw: np.ndarray, dt: float, now: float) -> None:
+    def _jump_check(self, q_raw: list[float], dt: float, now: float) -> None:
         if self._prev_q_raw is None:
             return
         lim = self.arm.limits
@@ -403,10 +414,14 @@ class ControlLoop:
         if self._prev_counts is None or self._machine.state not in POWERED:
             self._freeze_cycles = [0, 0, 0]
             return
+        counts, prev = fb.counts, self._prev_counts
+        if counts[0] != prev[0] and counts[1] != prev[1] and counts[2] != prev[2]:
+            self._freeze_cycles = [0, 0, 0]    # every encoder moved (the usual cycle): G not needed
+            return
         g = plant_model.gravity(self.model, self._q)
         for j in range(3):
             pushing = abs(self._u_written[j] - g[j]) > self.safety.encoder_freeze_u
-            if pushing and fb.counts[j] == self._prev_counts[j]:
+            if pushing and counts[j] == prev[j]:
                 self._freeze_cycles[j] += 1
                 if self._freeze_cycles[j] >= self._freeze_window:
                     self._fault("encoder_freeze", f"joint {j + 1}: |u - G| > {self.safety.encoder_freeze_u:g} "
@@ -421,12 +436,13 @@ class ControlLoop:
             return
         if fb.estop_input:
             self._fault("estop_input", "the EMERGENCY button chain is open", now)
-        dev = set(fb.faults)
-        if "estop" in dev and self._machine.state is not State.ESTOP:
-            self._fault("estop_input", "the device latched its emergency stop", now)
-        dev.discard("estop")
-        if dev:
-            self._fault("device_fault", "device latched: " + ", ".join(sorted(dev)), now)
+        if fb.faults:
+            dev = set(fb.faults)
+            if "estop" in dev and self._machine.state is not State.ESTOP:
+                self._fault("estop_input", "the device latched its emergency stop", now)
+            dev.discard("estop")
+            if dev:
+                self._fault("device_fault", "device latched: " + ", ".join(sorted(dev)), now)
         if self._machine.state in POWERED and not all(fb.enabled) and self._cycle_since_enable >= 2:
             # Powered by us but not by the device (it refused or dropped the enable).
             self._fault("device_fault", "the device does not report its axes enabled", now)
@@ -513,6 +529,8 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ requests
     def _take_requests(self, now: float, replies: list[tuple[_Pending, OperatorReply]]) -> None:
+        if self._requests.empty():   # the usual cycle; a request queued just now is taken next cycle
+            return
         while True:
             try:
                 p = self._requests.get_nowait()
@@ -622,7 +640,7 @@ class ControlLoop:
                 continue
             if self._following_error(ref, out, now):
                 continue
-            u_ctrl = tuple(float(v) for v in out.u)
+            u_ctrl = _floats3(out.u)
             lim = self._limits.apply(u_ctrl, self._q, self._qd, self._homed)
             if lim.nonfinite is not None:
                 self._fault("nonfinite_output", f"joint {lim.nonfinite} u = {u_ctrl[lim.nonfinite - 1]!r}", now,
@@ -659,7 +677,7 @@ class ControlLoop:
         if step.zero_joint is not None:
             j = step.zero_joint - 1
             self.driver.zero_encoders([step.zero_joint])
-            self._offset[j] = step.offset_rad
+            self._offset[j] = float(step.offset_rad)
             self._q[j] = step.offset_rad         # what the zeroed encoder reads from now on
             self._homed[j] = True
             if self._prev_q_raw is not None:
@@ -727,7 +745,7 @@ class ControlLoop:
         return SAFE_COMMAND
 
     def _write(self, command: Command, now: float) -> None:
-        self._u_written = np.array(command.u if command.enable else _ZERO3)
+        self._u_written = _floats3(command.u) if command.enable else _ZERO3
         try:
             self.driver.write(command)
         except TimeoutError as exc:
@@ -738,7 +756,7 @@ class ControlLoop:
             self._write_safe()
 
     def _write_safe(self) -> None:
-        self._u_written = np.zeros(3)
+        self._u_written = _ZERO3
         try:
             self.driver.write(SAFE_COMMAND)
         except (OSError, TimeoutError, ValueError):
@@ -797,20 +815,18 @@ class ControlLoop:
             idx = sess.result.get("indices") or {}
             res = RunResult(res.trajectory, res.controller, res.end_reason, dict(idx), sess.records, res.run_dir)
             self._last_result, self._last_result_session = res, None
-        return StatusSnapshot(
+        return StatusSnapshot.of(
             state=self._machine.state.name, cycle=self._cycle, time_s=self.clock.now() if self._opened else 0.0,
             homed=tuple(self._homed), faults=tuple(self._machine.faults),  # type: ignore[arg-type]
-            q=tuple(float(v) for v in self._q), qd=tuple(float(v) for v in self._qd),  # type: ignore[arg-type]
+            q=_floats3(self._q), qd=_floats3(self._qd),
             e=e, s=s, u=u, loop=self._timing.stats, run=run, last_result=res, driver=self.driver.name)
 
     def _publish(self, out: ControlOutput | None, now: float) -> None:
         if out is None:
             e = s = _ZERO3
         else:
-            e = tuple(float(v) for v in out.e)  # type: ignore[assignment]
-            s = tuple(float(v) for v in out.s)  # type: ignore[assignment]
-        self._status = self._snapshot(out, e, s, tuple(float(v) for v in self._u_written),  # type: ignore[arg-type]
-                                      self._progress(now))
+            e, s = _floats3(out.e), _floats3(out.s)
+        self._status = self._snapshot(out, e, s, self._u_written, self._progress(now))
 
     def _finish_ending(self) -> None:
         while self._ending:

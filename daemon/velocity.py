@@ -14,21 +14,24 @@ import numpy as np
 
 
 class VelocityEstimator:
-    """Backward difference of q with an optional first-order low-pass [rad/s]."""
+    """Backward difference of q with an optional first-order low-pass [rad/s].
+
+    The history is kept as Python floats (three joints: per-joint float arithmetic is cheaper
+    than numpy calls and gives the same IEEE results); :meth:`update` returns a new array."""
 
     def __init__(self, nominal_dt_s: float, filter_hz: float = 0.0) -> None:
         if not (nominal_dt_s > 0.0) or filter_hz < 0.0:
             raise ValueError("need nominal_dt_s > 0 and filter_hz >= 0")
         self.nominal_dt_s = nominal_dt_s
         self.filter_hz = filter_hz
-        self._q_prev: np.ndarray | None = None
-        self._qd = np.zeros(3)
+        self._q_prev: list[float] | None = None
+        self._qd = [0.0, 0.0, 0.0]
 
     def reset(self, joints: Sequence[int] | None = None) -> None:
         """Forget the history (all joints, or the 0-based ``joints`` whose zero just moved)."""
         if joints is None or self._q_prev is None:
             self._q_prev = None
-            self._qd = np.zeros(3)
+            self._qd = [0.0, 0.0, 0.0]
             return
         for j in joints:
             self._q_prev[j] = math.nan
@@ -36,23 +39,23 @@ class VelocityEstimator:
 
     def update(self, q: Sequence[float], qd_measured: Sequence[float] | None, dt_s: float) -> np.ndarray:
         """The velocity estimate for the sample ``q`` taken ``dt_s`` seconds after the previous one."""
-        qa = np.asarray(q, dtype=float)
+        qa = [float(v) for v in q]
         if qd_measured is not None:
-            self._q_prev = qa.copy()
-            self._qd = np.asarray(qd_measured, dtype=float).copy()
-            return self._qd.copy()
+            self._q_prev = qa
+            self._qd = [float(v) for v in qd_measured]
+            return np.array(self._qd)
         if self._q_prev is None:
-            self._q_prev = qa.copy()
-            return self._qd.copy()
+            self._q_prev = qa
+            return np.array(self._qd)
         dt = dt_s
         if not (dt > 0.0) or dt > 100.0 * self.nominal_dt_s:
             dt = self.nominal_dt_s   # a device clock that wrapped, stood still or jumped
-        raw = (qa - self._q_prev) / dt
-        raw = np.where(np.isfinite(raw), raw, 0.0)   # a joint just re-zeroed has no history
+        raw = [(a - b) / dt for a, b in zip(qa, self._q_prev)]
+        raw = [r if math.isfinite(r) else 0.0 for r in raw]   # a joint just re-zeroed has no history
         if self.filter_hz > 0.0:
             alpha = 1.0 - math.exp(-2.0 * math.pi * self.filter_hz * dt)
-            self._qd = self._qd + alpha * (raw - self._qd)
+            self._qd = [v + alpha * (r - v) for v, r in zip(self._qd, raw)]
         else:
             self._qd = raw
-        self._q_prev = qa.copy()
-        return self._qd.copy()
+        self._q_prev = qa
+        return np.array(self._qd)

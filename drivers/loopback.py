@@ -132,7 +132,7 @@ class LoopbackDriver(Driver):
             faults=sim.latched,
             device_time_s=sim.time_s,
             output=sim.applied,
-            qd_rad_s=tuple(float(v) for v in sim.qd_true) if self.options.report_velocity else None,  # type: ignore[arg-type]
+            qd_rad_s=tuple(sim.qd_true.tolist()) if self.options.report_velocity else None,  # type: ignore[arg-type]
             referenced=self.options.sim.absolute_encoders,
         )
 

@@ -276,6 +276,18 @@ class SimArm:
         noise, frozen joints holding their last value and pending count jumps applied."""
         with self._lock:
             raw = self._raw_counts()
+            f = self.faults
+            if not (f.count_jump[0] or f.count_jump[1] or f.count_jump[2] or f.frozen[0] or f.frozen[1]
+                    or f.frozen[2]):
+                # No injected fault (every cycle of a normal run): the loop below without branches.
+                # One draw of three normals is the same numbers as three single draws.
+                off = self._offset
+                c = [raw[0] - off[0], raw[1] - off[1], raw[2] - off[2]]
+                if self.options.noise_counts > 0.0:
+                    noise = self._rng.normal(0.0, self.options.noise_counts, 3).tolist()
+                    c = [c[j] + int(round(noise[j])) for j in range(3)]
+                self._held = c
+                return c[0], c[1], c[2]
             out = []
             for j in range(3):
                 if self.faults.count_jump[j]:
@@ -410,7 +422,8 @@ class SimArm:
 
     # -- internals ------------------------------------------------------------------------------
     def _raw_counts(self) -> tuple[int, int, int]:
-        return tuple(int(round(self._q[j] * self._scale[j])) for j in range(3))  # type: ignore[return-value]
+        q, k = self._q, self._scale
+        return int(round(q[0] * k[0])), int(round(q[1] * k[1])), int(round(q[2] * k[2]))
 
     def _present_causes(self) -> set[str]:
         f = self.faults
@@ -425,6 +438,9 @@ class SimArm:
 
     def _sync_latches(self) -> None:
         """Latch the faults whose cause is present now (a pressed button, a failed amplifier)."""
+        f = self.faults
+        if not (f.estop_pressed or f.amplifier_fault or f.encoder_error):
+            return   # no cause present (what _present_causes would say), checked on every access
         for cause in self._present_causes():
             if cause not in self._latched:
                 self._trip(cause)
