@@ -343,16 +343,30 @@ def shipped_trajectories() -> list[str]:
     return sorted(p.stem for p in shipped("trajectories").glob("*.yaml"))
 
 
+def is_trajectory_name(text: str) -> bool:
+    """True for a shipped-style name (``"paper"``), False for a file path (a "/" or a .yaml ending)."""
+    return not ("/" in text or text.endswith((".yaml", ".yml")))
+
+
+def shipped_trajectory_path(name: str, *, otherwise: str = "a path to a YAML file") -> Path:
+    """The file of the shipped trajectory ``name``; never a path the caller chose.
+
+    Raises:
+        ConfigError: ``name`` is not one of :func:`shipped_trajectories` (the message lists them,
+            then ``otherwise``: what else the caller accepts).
+    """
+    names = shipped_trajectories()
+    if name not in names:
+        raise ConfigError("<trajectory>", "name", name, f"a shipped trajectory ({', '.join(names)}) or {otherwise}")
+    return shipped(f"trajectories/{name}.yaml")
+
+
 def trajectory_path(name_or_path: str | Path) -> Path:
     """A shipped name (``"paper"``) or a file path, as a path.  Raises ConfigError for an unknown name."""
     text = str(name_or_path)
-    if "/" in text or text.endswith((".yaml", ".yml")):
+    if not is_trajectory_name(text):
         return Path(text).expanduser()
-    path = shipped(f"trajectories/{text}.yaml")
-    if not path.exists():
-        raise ConfigError("<trajectory>", "name", text,
-                          f"a shipped trajectory ({', '.join(shipped_trajectories())}) or a path to a YAML file")
-    return path
+    return shipped_trajectory_path(text)
 
 
 def load_trajectory(name_or_path: str | Path, geometry: Geometry | None = None, *,

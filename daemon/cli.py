@@ -16,7 +16,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
-from config.loader import client_socket_path, trajectory_path
+from config.loader import client_socket_path, is_trajectory_name, trajectory_path
 from config.schema import ConfigError
 from controller.arm import Geometry
 from controller.indices import format_comparison
@@ -149,11 +149,12 @@ class Ctl:
     def run(self) -> int:
         spec_: Any = self.args.trajectory
         try:
-            path = trajectory_path(spec_)
-            if path.exists() and not _is_shipped(path):
+            if not is_trajectory_name(spec_):
                 from config.files import read_yaml
 
-                spec_ = read_yaml(path)     # the daemon may not see the operator's files: send the content
+                # The daemon takes only shipped names or content (it opens no file a client names,
+                # and may not see the operator's files anyway): send the file's content.
+                spec_ = read_yaml(trajectory_path(spec_))
         except ConfigError as exc:
             print(f"scorbotctl: run: {exc}", file=self.err)
             return EXIT_USAGE
@@ -282,12 +283,6 @@ def _run_geometry(header: dict[str, Any]) -> Geometry:
         return build(Geometry, arm.get("geometry"), source="run header")
     except ConfigError:
         return Geometry()
-
-
-def _is_shipped(path: Path) -> bool:
-    from config.files import SHIPPED_DIR
-
-    return path.resolve().is_relative_to(SHIPPED_DIR)
 
 
 # --------------------------------------------------------------------------- argument parsing

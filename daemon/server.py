@@ -68,7 +68,8 @@ class CommandHandler:
     """Serves one decoded request: status and runs directly, the rest through the loop.
 
     ``run`` parses and validates the trajectory here, in the client's thread, so the loop only
-    swaps references.  A command the loop does not take within ``reply_timeout_s`` gets an
+    swaps references; it takes a shipped trajectory's name or an inline mapping, never a path
+    (a client could otherwise make the daemon read any file it can, FIFOs and devices included).  A command the loop does not take within ``reply_timeout_s`` gets an
     ``internal`` reply (the loop is stuck or gone); the daemon keeps serving.  ``status_period_s``
     (the loop period) paces a client that polls status faster than the loop publishes it.
     """
@@ -112,12 +113,12 @@ class CommandHandler:
         return [_run_entry(r) for r in list_runs(self.run_root)][-limit:]
 
     def _run(self, request: Request, peer: Peer) -> Reply:
-        from config.loader import load_trajectory, trajectory_from_mapping
+        from config.loader import load_trajectory, shipped_trajectory_path, trajectory_from_mapping
 
         spec_ = request.args["trajectory"]
         try:
-            if isinstance(spec_, str):
-                traj = load_trajectory(spec_, arm=self.arm)
+            if isinstance(spec_, str):      # a name only: the daemon never opens a file a client names
+                traj = load_trajectory(shipped_trajectory_path(spec_, otherwise=_MAPPING_HINT), arm=self.arm)
             else:
                 traj = trajectory_from_mapping(spec_, source="run request", arm=self.arm)
         except TrajectoryLimitError as exc:
@@ -141,6 +142,11 @@ class CommandHandler:
         if not answer.ok:
             log.info("command_refused", cmd=request.cmd, peer_uid=peer.uid, code=answer.code, reason=answer.message)
         return Reply(answer.ok, answer.code, answer.message, dict(answer.data), request.id)
+
+
+#: What else ``run`` accepts besides a shipped name (the error for a path says so).
+_MAPPING_HINT = ("a trajectory mapping; the daemon reads no file a client names: "
+                 "scorbotctl run FILE reads the file and sends its content")
 
 
 def _run_entry(summary: Any) -> dict[str, Any]:

@@ -191,3 +191,25 @@ def test_driver_override_merges_over_the_options_file_and_names_the_entry(tmp_pa
         load_service_config(entry, env={})
     assert info.value.source == str(entry) and info.value.key.startswith("driver.override.") \
         and "watchdog_s" in info.value.key
+
+
+def test_only_regular_files_below_the_cap_are_read(tmp_path: Path) -> None:
+    import os
+
+    from config.files import MAX_FILE_BYTES, read_yaml
+
+    fifo = tmp_path / "t.fifo"
+    os.mkfifo(fifo)                               # opening it for reading would block for ever
+    big = tmp_path / "big.yaml"
+    big.write_text("name: big\n" + "# padding\n" * (MAX_FILE_BYTES // 10 + 1))
+    cases = [(fifo, "a FIFO"), (Path("/dev/zero"), "a character device"), (tmp_path, "a directory"),
+             (big, f"limit of {MAX_FILE_BYTES} bytes")]
+    for path, why in cases:
+        for load in (load_trajectory, read_yaml, lambda p: load_service_config(p, env={})):
+            with pytest.raises(ConfigError) as info:
+                load(path)
+            assert info.value.source == str(path) and why in str(info.value), (path, load)
+    entry = write_entry(tmp_path, arm=str(fifo))  # an included file is checked the same way
+    with pytest.raises(ConfigError) as info:
+        load_service_config(entry, env={})
+    assert info.value.source == str(fifo) and "a FIFO" in info.value.allowed

@@ -116,6 +116,24 @@ def test_run_validates_the_trajectory_before_submitting(served) -> None:
     assert [(r.kind, r.controller, r.trajectory.name) for r in loop.requests] == [("run", "pd", "paper")]
 
 
+@pytest.mark.parametrize("kind", ["/dev/zero", "fifo", "file"])
+def test_run_never_opens_a_path_a_client_names(served, tmp_path: Path, kind: str) -> None:
+    server, loop = served
+    target = tmp_path / "t.fifo"
+    if kind == "fifo":
+        os.mkfifo(target)              # reading it would block the client's thread for ever
+    elif kind == "file":
+        target = Path(__file__).resolve().parents[1] / "config" / "trajectories" / "paper.yaml"
+    path = "/dev/zero" if kind == "/dev/zero" else str(target)
+    with connect(server) as s, connect(server) as other:
+        reply = ask(s, protocol.encode_request("run", {"trajectory": path}, request_id=3))
+        assert reply["code"] == "bad_request" and reply["id"] == 3
+        assert path in reply["message"] and "mapping" in reply["message"]
+        assert ask(other, protocol.encode_request("status"))["ok"]      # the others are still served
+        assert ask(s, protocol.encode_request("ping"))["ok"]
+    assert loop.requests == []
+
+
 def test_a_loop_that_never_answers_gives_internal(served) -> None:
     server, loop = served
     loop.answer = False
