@@ -69,8 +69,9 @@ class CommandHandler:
 
     ``run`` parses and validates the trajectory here, in the client's thread, so the loop only
     swaps references; it takes a shipped trajectory's name or an inline mapping, never a path
-    (a client could otherwise make the daemon read any file it can, FIFOs and devices included).  A command the loop does not take within ``reply_timeout_s`` gets an
-    ``internal`` reply (the loop is stuck or gone); the daemon keeps serving.  ``status_period_s``
+    (a client could otherwise make the daemon read any file it can, FIFOs and devices included).
+    A command the loop does not take within ``reply_timeout_s`` is cancelled (it never runs
+    later) and gets an ``internal`` reply saying so; the daemon keeps serving.  ``status_period_s``
     (the loop period) paces a client that polls status faster than the loop publishes it.
     """
 
@@ -134,14 +135,32 @@ class CommandHandler:
         event = "motion_command" if request.cmd in protocol.MOTION_COMMANDS else "operator_command"
         log.info(event, cmd=request.cmd, peer_uid=peer.uid, peer_pid=peer.pid,
                  trajectory=op.trajectory.name if op.trajectory else None, controller=op.controller)
+        fut = self.loop.submit(op)
         try:
-            answer = self.loop.submit(op).result(timeout=self.reply_timeout_s)
+            answer = fut.result(timeout=self.reply_timeout_s)
         except concurrent.futures.TimeoutError:
-            return Reply.error(protocol.INTERNAL, f"the control loop did not take '{request.cmd}' within "
-                               f"{self.reply_timeout_s:g} s; check the daemon's log", request.id)
+            answer = self._after_timeout(fut, request, peer)
+            if isinstance(answer, Reply):
+                return answer
         if not answer.ok:
             log.info("command_refused", cmd=request.cmd, peer_uid=peer.uid, code=answer.code, reason=answer.message)
         return Reply(answer.ok, answer.code, answer.message, dict(answer.data), request.id)
+
+    def _after_timeout(self, fut: concurrent.futures.Future[OperatorReply], request: Request,
+                       peer: Peer) -> OperatorReply | Reply:
+        """Cancel a request the loop has not taken, so that a command the client was told had
+        failed never runs later; if the loop took it just now, its answer (waited for once more)."""
+        if fut.cancel():
+            log.warning("command_cancelled", cmd=request.cmd, peer_uid=peer.uid, waited_s=self.reply_timeout_s)
+            return Reply.error(protocol.INTERNAL, f"'{request.cmd}' was cancelled and will not run: the control "
+                               f"loop was busy for {self.reply_timeout_s:g} s (stuck or gone); check the "
+                               "daemon's log and scorbotctl status", request.id)
+        try:
+            return fut.result(timeout=self.reply_timeout_s)
+        except concurrent.futures.TimeoutError:
+            return Reply.error(protocol.INTERNAL, f"the control loop took '{request.cmd}' late and has not "
+                               "answered; its outcome is unknown: check scorbotctl status and the daemon's log",
+                               request.id)
 
 
 #: What else ``run`` accepts besides a shipped name (the error for a path says so).

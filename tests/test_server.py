@@ -34,11 +34,17 @@ class FakeLoop:
     requests: list[OperatorRequest] = field(default_factory=list)
     answer: bool = True
     polls: int = 0
+    futures: list[concurrent.futures.Future] = field(default_factory=list)
+    late_s: float | None = None        # take the request at once but answer after this long
 
     def submit(self, request: OperatorRequest) -> concurrent.futures.Future[OperatorReply]:
         self.requests.append(request)
         fut: concurrent.futures.Future[OperatorReply] = concurrent.futures.Future()
-        if self.answer:
+        self.futures.append(fut)
+        if self.late_s is not None:
+            assert fut.set_running_or_notify_cancel()
+            threading.Timer(self.late_s, fut.set_result, [OperatorReply.success("late but done")]).start()
+        elif self.answer:
             if request.kind == "start":
                 fut.set_result(OperatorReply.success("enabled"))
             else:
@@ -138,9 +144,21 @@ def test_a_loop_that_never_answers_gives_internal(served) -> None:
     server, loop = served
     loop.answer = False
     with connect(server) as s:
-        reply = ask(s, protocol.encode_request("stop"))
-        assert reply["code"] == "internal" and "did not take" in reply["message"]
+        reply = ask(s, protocol.encode_request("start"))
+        assert reply["code"] == "internal" and "cancelled and will not run" in reply["message"]
         assert ask(s, protocol.encode_request("ping"))["ok"]
+    # The request is cancelled, so a loop that resumes skips it (set_running_or_notify_cancel).
+    [fut] = loop.futures
+    assert fut.cancelled() and not fut.set_running_or_notify_cancel()
+
+
+def test_a_request_the_loop_took_late_gets_the_loops_answer(served) -> None:
+    server, loop = served
+    loop.late_s = 0.4                   # past the 0.3 s reply timeout; whichever wins, not cancelled
+    with connect(server) as s:
+        reply = ask(s, protocol.encode_request("start"))
+    assert reply["ok"] and reply["message"] == "late but done"
+    assert not loop.futures[0].cancelled()
 
 
 def test_errors_keep_the_connection_and_oversize_closes_it(served) -> None:
