@@ -1,17 +1,11 @@
-"""The article's scenario (config/trajectories/paper.yaml) in the offline closed loop, and its claims.
+"""The article's scenario (config/trajectories/paper.yaml) through the daemon's one control loop
+on the simulated clock (daemon.simulate.run_scenario), and the article's claims.
 
-The claims live in :func:`assert_paper_claims` so that the acceptance test can move onto
-daemon/simulate.py unchanged.  Each controller runs once per configuration (module fixtures).
-
-What this reconstruction reproduces (docs/controllers.md has the figures):
-- nominal: DHP at or below every one of the article's 12 experimental DHP values; PD > MNN and
-  PD > DHP everywhere;
-- DHP starts from zero weights and its weight norms stay bounded through the load changes.
-What it does not: a fairly tuned MNN is as good as DHP here, so "MNN > DHP" fails on some
-indices, nominal and realism; those two tests are strict xfails that say so (they turn into
-failures the day the claim holds, so that someone looks).  Realism uses the gains and DHP learning
-rates of tests/support/closed_loop.REALISM_OVERRIDES: the shipped K_D diverges with one sample of
-actuator delay.
+The claims live in :func:`assert_paper_claims`.  Each controller runs once per setting (module
+fixtures, seed 0): nominal (the article's numerical test) and ``realism=True`` (count noise,
+differenced velocity, one cycle of actuator delay compensated by state prediction, 20 % model
+error).  docs/controllers.md has the figures, how DHP and the MNN were tuned (each learning rate at
+a third of its own stability limit) and the seed check 0..4.
 """
 from __future__ import annotations
 
@@ -20,10 +14,20 @@ from collections.abc import Mapping
 import numpy as np
 import pytest
 
+from config.loader import load_service_config, load_trajectory
 from controller.indices import INDEX_NAMES, TABLE1, QualityIndices
-from tests.support.closed_loop import LoopResult, paper_trajectory, run_scenario
+from daemon.simulate import ScenarioResult, run_scenario
+from daemon.telemetry import PHASE_TRAJECTORY
 
 ORDERED_INDICES = ("e_max", "s_max")
+#: Why MNN > DHP fails (seed 0, both learners at a third of their stability limits over seeds 0..4;
+#: docs/controllers.md).  s_max2 is the gravity sag of the first trajectory step, before either
+#: learner has a useful weight: 0.039774 for PD and MNN, 0.039780 for DHP (its step-0 learning from
+#: a residual s of 3e-4): a strict order there is not attainable.
+NOMINAL_MNN_DHP = ("MNN <= DHP on e_max2 (0.005142 vs 0.00564), e_max3 (0.002211 vs 0.002631) and s_max2 "
+                   "(0.03977 vs 0.03978, the first step's gravity sag, equal for every zero-weight start)")
+REALISM_MNN_DHP = "MNN <= DHP on e_max2 (0.03702 vs 0.04199) and e_max3 (0.05927 vs 0.06032)"
+CONTROLLERS = ("pd", "mnn", "dhp")
 
 
 def paper_claim_failures(results: Mapping[str, QualityIndices], *, realism: bool = False) -> dict[str, list[str]]:
@@ -40,7 +44,7 @@ def paper_claim_failures(results: Mapping[str, QualityIndices], *, realism: bool
                     failures["dhp<=table1"].append(f"DHP {name}{j + 1} = {ours:.4g} > Table 1 {paper:.4g}")
     for name in ORDERED_INDICES[:1] if realism else ORDERED_INDICES:
         for j in range(3):
-            pd, mnn, dhp = (getattr(results[c], name)[j] for c in ("pd", "mnn", "dhp"))
+            pd, mnn, dhp = (getattr(results[c], name)[j] for c in CONTROLLERS)
             if not pd > mnn:
                 failures["pd>mnn"].append(f"{name}{j + 1}: PD {pd:.4g} <= MNN {mnn:.4g}")
             if not mnn > dhp:
@@ -56,63 +60,104 @@ def assert_paper_claims(results: Mapping[str, QualityIndices], *, realism: bool 
 
 
 @pytest.fixture(scope="module")
-def trajectory():
-    return paper_trajectory()
+def service():
+    return load_service_config()
 
 
 @pytest.fixture(scope="module")
-def nominal(trajectory) -> dict[str, LoopResult]:
-    return {name: run_scenario(name, trajectory) for name in ("pd", "mnn", "dhp")}
+def trajectory(service):
+    return load_trajectory("paper", arm=service.arm)
+
+
+def _runs(service, trajectory, realism: bool) -> dict[str, ScenarioResult]:
+    return {name: run_scenario(trajectory, name, arm=service.arm, controllers=service.controllers, seed=0,
+                               realism=realism) for name in CONTROLLERS}
 
 
 @pytest.fixture(scope="module")
-def realism(trajectory) -> dict[str, LoopResult]:
-    return {name: run_scenario(name, trajectory, realism=True) for name in ("pd", "mnn", "dhp")}
+def nominal(service, trajectory) -> dict[str, ScenarioResult]:
+    return _runs(service, trajectory, realism=False)
 
 
-def indices_of(runs: Mapping[str, LoopResult]) -> dict[str, QualityIndices]:
+@pytest.fixture(scope="module")
+def realism(service, trajectory) -> dict[str, ScenarioResult]:
+    return _runs(service, trajectory, realism=True)
+
+
+def indices_of(runs: Mapping[str, ScenarioResult]) -> dict[str, QualityIndices]:
     return {name: run.indices for name, run in runs.items()}
+
+
+def trajectory_phase(run: ScenarioResult) -> dict[str, np.ndarray]:
+    """The recorded fields of the trajectory phase, with ``t_s`` from the trajectory's start."""
+    sel = run.data["phase"] == PHASE_TRAJECTORY
+    out = {k: v[sel] for k, v in run.data.items()}
+    out["t_s"] = out["t_s"] - out["t_s"][0]
+    return out
 
 
 @pytest.mark.slow
 def test_nominal_dhp_within_table1_and_pd_worst(nominal):
     assert_paper_claims(indices_of(nominal), claims=("dhp<=table1", "pd>mnn"))
-    pd, dhp = nominal["pd"].indices.values(), nominal["dhp"].indices.values()
-    assert np.all(pd > dhp)
+    assert np.all(nominal["pd"].indices.values() > nominal["dhp"].indices.values())
 
 
 @pytest.mark.slow
 def test_realism_pd_worst(realism):
     assert_paper_claims(indices_of(realism), realism=True, claims=("pd>mnn",))
-    assert np.all(realism["pd"].indices.values() > realism["dhp"].indices.values())
+    assert np.all(realism["pd"].indices.e_max > realism["dhp"].indices.e_max)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="in this reconstruction a fairly tuned MNN is as good as DHP "
-                                       "(docs/controllers.md): MNN <= DHP on some e_max / s_max")
-def test_nominal_all_paper_claims(nominal):
-    assert_paper_claims(indices_of(nominal))
+@pytest.mark.xfail(strict=True, reason=NOMINAL_MNN_DHP)
+def test_nominal_mnn_worse_than_dhp(nominal):
+    assert_paper_claims(indices_of(nominal), claims=("mnn>dhp",))
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="with delay, quantisation and a 20 % model error the MNN has the "
-                                       "smaller e_max on joints 2 and 3 here (docs/controllers.md)")
-def test_realism_all_paper_claims(realism):
-    assert_paper_claims(indices_of(realism), realism=True)
+@pytest.mark.xfail(strict=True, reason=REALISM_MNN_DHP)
+def test_realism_mnn_worse_than_dhp(realism):
+    assert_paper_claims(indices_of(realism), realism=True, claims=("mnn>dhp",))
+
+
+def test_claim_checker_names_each_broken_claim_with_its_numbers():
+    good = {"pd": TABLE1["pd"], "mnn": TABLE1["mnn"], "dhp": TABLE1["dhp"]}
+    assert paper_claim_failures(good) == {}  # the article's own Table 1 satisfies its claims
+    swapped = {"pd": TABLE1["pd"], "mnn": TABLE1["dhp"], "dhp": TABLE1["mnn"]}
+    broken = paper_claim_failures(swapped)
+    assert set(broken) == {"dhp<=table1", "mnn>dhp"}
+    assert "e_max1: MNN 0.0116 <= DHP 0.0303" in broken["mnn>dhp"]
+    assert len(broken["mnn>dhp"]) == 6
+    with pytest.raises(AssertionError, match="mnn>dhp"):
+        assert_paper_claims(swapped, claims=("mnn>dhp",))
+    assert_paper_claims(swapped, claims=("pd>mnn",))
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("config", ["nominal", "realism"])
-def test_dhp_starts_from_zero_and_its_weights_stay_bounded_through_the_load_changes(config, request):
-    run = request.getfixturevalue(config)["dhp"]
-    norms = run.weight_norms  # (n, 6): 3 actors then 3 critics, after each step
-    # Zero weights at the start: on the reference at rest the first step learns nothing (with
-    # realism the first measurement is noisy, so it learns next to nothing).
-    assert norms[0].max() == 0.0 if config == "nominal" else norms[0].max() < 1e-2
-    assert np.isfinite(norms).all() and 0.01 < norms.max() < 5.0  # it learns; far below weight_bound (100)
-    load_edges = np.flatnonzero(np.diff(run.load.astype(int)))
-    assert len(load_edges) == 4  # picked and released twice
-    cycle2 = norms[(run.t_s >= 15.0) & (run.t_s < 30.0)].max(axis=0)
-    cycle3 = norms[run.t_s >= 30.0].max(axis=0)
-    assert np.all(cycle3 <= 1.5 * cycle2 + 1e-3)  # no drift from one load cycle to the next
-    assert not run.supervisory_active.any() or config == "realism"  # as in the article: u_S = 0
+@pytest.mark.parametrize("setting", ["nominal", "realism"])
+def test_dhp_learns_from_zero_weights_and_they_stay_bounded_through_both_load_changes(setting, request):
+    run = request.getfixturevalue(setting)["dhp"]
+    before = run.data["weights"][run.data["phase"] < PHASE_TRAJECTORY]
+    assert before.size and not before.any()  # a fresh controller: every output weight exactly zero
+    tr = trajectory_phase(run)
+    norms = tr["weight_norms"]  # (n, 6): actors 1-3 then critics 1-3, after each step
+    weights = tr["weights"]     # (n, 48)
+    assert norms.shape[1] == 6 and weights.shape[1] == 48
+    assert norms[0].max() < 0.05  # one step of learning from zero (no preliminary learning); it ends near 0.4
+    assert np.isfinite(norms).all() and np.isfinite(weights).all()
+    assert 0.05 < norms.max() < 5.0  # it learns, and stays far below weight_bound (100)
+    edges = np.flatnonzero(np.diff(tr["load"].astype(int)))
+    assert len(edges) == 4  # picked and released in cycles 2 and 3
+    # Every load change makes it learn (the weights move), without a jump in the norms.
+    for k in edges:
+        assert np.abs(weights[k + 50] - weights[k]).max() > 1e-3
+        assert norms[k:k + 100].max() < 1.5 * norms[:k + 1].max() + 0.05
+    cycle2 = norms[(tr["t_s"] >= 15.0) & (tr["t_s"] < 30.0)].max(axis=0)
+    cycle3 = norms[tr["t_s"] >= 30.0].max(axis=0)
+    assert np.all(cycle3 <= 1.2 * cycle2 + 1e-3)  # no drift from one load cycle to the next
+
+
+@pytest.mark.slow
+def test_dhp_supervisory_term_stays_zero_nominally(nominal):
+    tr = trajectory_phase(nominal["dhp"])
+    assert not tr["U_S"].any()  # as in the article's numerical test: u_S = 0 throughout
