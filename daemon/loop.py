@@ -55,6 +55,8 @@ from drivers.base import SAFE_COMMAND, Command, Driver, Feedback
 Vec3 = tuple[float, float, float]
 _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 _NAN3: Vec3 = (math.nan, math.nan, math.nan)
+_ZERO9 = (0.0,) * 9     # e, e2, s of a cycle without a law
+_ZERO18 = (0.0,) * 18   # U_A .. critic_error of a cycle without a law
 
 
 def _floats3(v: Any) -> Vec3:
@@ -842,46 +844,52 @@ class ControlLoop:
         if slot is None:
             return
         b, i = slot
-        b["t_s"][i] = now
+        # The float fields in ROW_FIELDS order (daemon/telemetry.py), one assignment for all.
+        row = [now]
+        row.extend(self._q)
+        row.extend(self._qd)
+        if ref is not None:
+            row.extend(ref.q)
+            row.extend(ref.qd)
+            row.extend(ref.qdd)
+        else:
+            row.extend(self._q)
+            row.extend(_ZERO3)
+            row.extend(_ZERO3)
+        if out is not None:
+            row.extend(out.e)
+            row.extend(out.e2)
+            row.extend(out.s)
+        else:
+            row.extend(_ZERO9)
+        row.extend(u_ctrl)
+        row.extend(self._u_written)
+        if out is not None:
+            row.extend(out.U_A)
+            row.extend(out.U_PD)
+            row.extend(out.U_S)
+            row.extend(out.U_D)
+            row.extend(out.actor_error)
+            row.extend(out.critic_error)
+        else:
+            row.extend(_ZERO18)
+        row.append(tick.lateness_s)
+        row.append(exec_s)
+        b.rows[i] = row
         b["cycle"][i] = self._cycle
         b["state"][i] = int(self._machine.state)
         b["phase"][i] = self._phase if self._machine.state in POWERED else PHASE_HOLD
-        b["q"][i] = self._q
-        b["qd"][i] = self._qd
-        if ref is not None:
-            b["q_d"][i] = ref.q
-            b["qd_d"][i] = ref.qd
-            b["qdd_d"][i] = ref.qdd
-        else:
-            b["q_d"][i] = self._q
-            b["qd_d"][i] = 0.0
-            b["qdd_d"][i] = 0.0
         if out is not None:
-            b["e"][i] = out.e
-            b["e2"][i] = out.e2
-            b["s"][i] = out.s
-            b["U_A"][i] = out.U_A
-            b["U_PD"][i] = out.U_PD
-            b["U_S"][i] = out.U_S
-            b["U_D"][i] = out.U_D
-            b["actor_error"][i] = out.actor_error
-            b["critic_error"][i] = out.critic_error
             b["iterations"][i] = out.iterations
             if session.k and len(out.weight_norms) == session.k:
                 b["weight_norms"][i] = out.weight_norms
         else:
-            for name in ("e", "e2", "s", "U_A", "U_PD", "U_S", "U_D", "actor_error", "critic_error"):
-                b[name][i] = 0.0
             b["iterations"][i] = 0
         if session.m:
             tracker = self._tracker
             if tracker is not None and self._phase == PHASE_TRAJECTORY:
                 b["weights"][i] = tracker.weight_trace()
-        b["u_ctrl"][i] = u_ctrl
-        b["u"][i] = self._u_written
         b["load"][i] = self._payload
-        b["lateness_s"][i] = tick.lateness_s
-        b["exec_s"][i] = exec_s
         session.commit()
 
     # ------------------------------------------------------------------ GC

@@ -48,15 +48,38 @@ FIELDS: dict[str, tuple[tuple[int | str, ...], str]] = {
 }
 
 
+#: The float fields every cycle writes, in this order, as one row of :attr:`ChunkBuffer.rows`
+#: (one numpy assignment a cycle instead of one per field).
+ROW_FIELDS: tuple[str, ...] = ("t_s", *_VEC_FIELDS, "lateness_s", "exec_s")
+_ROW_WIDTHS: tuple[int, ...] = tuple(int(FIELDS[name][0][0]) if FIELDS[name][0] else 1 for name in ROW_FIELDS)
+
+
 class TelemetryError(ValueError):
     """A run directory is missing, incomplete or not in this format."""
 
 
-def _alloc(n: int, k: int, m: int) -> dict[str, np.ndarray]:
-    out = {}
-    for name, (shape, dtype) in FIELDS.items():
-        dims = tuple(k if d == "k" else m if d == "m" else d for d in shape)
-        out[name] = np.zeros((n, *dims), dtype=dtype)
+class ChunkBuffer(dict):
+    """One chunk's arrays, field name -> array (first axis = cycle).  The fields of
+    :data:`ROW_FIELDS` are column views of ``rows`` (n, width), so a cycle can fill all of them
+    with ``rows[i] = [t_s, q1, q2, q3, qd1, ...]`` in that order; the others are arrays of their own."""
+
+    rows: np.ndarray
+
+
+def _alloc(n: int, k: int, m: int) -> ChunkBuffer:
+    rows = np.zeros((n, sum(_ROW_WIDTHS)))
+    views, col = {}, 0
+    for name, width in zip(ROW_FIELDS, _ROW_WIDTHS):
+        views[name] = rows[:, col] if not FIELDS[name][0] else rows[:, col:col + width]
+        col += width
+    out = ChunkBuffer()
+    for name, (shape, dtype) in FIELDS.items():   # keys in FIELDS order, as the files list them
+        if name in views:
+            out[name] = views[name]
+        else:
+            dims = tuple(k if d == "k" else m if d == "m" else d for d in shape)
+            out[name] = np.zeros((n, *dims), dtype=dtype)
+    out.rows = rows
     return out
 
 
@@ -108,10 +131,10 @@ class Session:
         self.chunk_cycles = chunk_cycles
         self.keep = keep
         self.block_when_full = block_when_full
-        self._pool: queue.SimpleQueue[dict[str, np.ndarray]] = queue.SimpleQueue()
+        self._pool: queue.SimpleQueue[ChunkBuffer] = queue.SimpleQueue()
         for _ in range(max(1, pool_chunks)):
             self._pool.put(_alloc(chunk_cycles, k, m))
-        self._buf: dict[str, np.ndarray] | None = self._pool.get()
+        self._buf: ChunkBuffer | None = self._pool.get()
         self._i = 0
         self._chunk_no = 0
         self.records = 0
@@ -124,7 +147,7 @@ class Session:
         self._s2: list[np.ndarray] = []
 
     # -- loop thread -----------------------------------------------------------------------
-    def row(self) -> tuple[dict[str, np.ndarray], int] | None:
+    def row(self) -> tuple[ChunkBuffer, int] | None:
         """The buffer and row index to fill for this cycle, or None when the record is lost."""
         if self._buf is None:
             try:
