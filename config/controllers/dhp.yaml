@@ -12,8 +12,8 @@ kappa_actor: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]   # [GUESS] scaling of [1,
 kappa_critic: [1.0, 1.0]     # [GUESS] scaling of [1, s]
 r: [1.0, 1.0, 1.0]           # [GUESS] R of the local cost L_C = 1/2 s^T R s
 gamma: 0.5                   # [GUESS] discount factor
-learning_rate_actor: [0.1, 0.1, 0.1]    # [CALIBRATED] Gamma_A (0.05-0.2 work, 1.0 diverges)
-learning_rate_critic: [0.1, 0.1, 0.1]   # [CALIBRATED] Gamma_C
+learning_rate_actor: [0.1, 0.1, 0.1]    # [CALIBRATED] Gamma_A: a third of the largest value clean on seeds 0-4
+learning_rate_critic: [0.1, 0.1, 0.1]   # [CALIBRATED] Gamma_C   (0.3; 0.4 chatters on seeds 1, 4), as the MNN's F
 k_actor: 0.001               # [GUESS] k_A of the regularisation -k_A Gamma_A W_A
 k_critic: 0.001              # [GUESS] k_C of the regularisation -k_C Gamma_C W_C
 l_max: 10                    # [GUESS] most internal-loop iterations per step

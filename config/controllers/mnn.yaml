@@ -8,7 +8,7 @@ gains:                       # the same for the PD, MNN and DHP systems ("the sa
 n_hidden: 10                 # [GUESS] hidden sigmoid neurons
 hidden_weight_range: [-0.5, 0.5]   # [GUESS] initial hidden weights V ~ U(low, high); W starts at 0
 input_scale: [1.0, 1.0, 1.0, 1.0, 1.0]   # [GUESS] scaling of e_d, e_d', q_d, q_d', q_d''
-learning_rate_output: 8.0    # [CALIBRATED] F: a third of the largest clean value (25; 30 chatters, 50 diverges)
+learning_rate_output: 8.0    # [CALIBRATED] F: a third of the largest value clean on seeds 0-4 (25; 30 chatters)
 learning_rate_hidden: 1.0    # [GUESS] G (0 to 10 changed the indices by < 5 %)
 e_modification: 0.01         # [GUESS] kappa
 robust_gain: 0.0             # [GUESS] K_Z: robust term omitted, as in many lab implementations
