@@ -79,7 +79,7 @@ def load_params(variant: Variant = "H2") -> PlantParams:
     return PlantParams(P_LOAD_H2 if variant == "H2" else P_LOAD_H1, variant)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)   # slots: the hot path reads a dozen of these per call
 class _Coeffs:
     """p mapped to roles: inertia (i1..i4, m22x, m33x), gravity (ga, gb times g), friction.
 

@@ -101,8 +101,9 @@ class _Timing:
     """Rings of recent lateness and execution times; statistics recomputed every few cycles."""
 
     def __init__(self, n: int) -> None:
-        self.lateness = np.zeros(n)
-        self.exec = np.zeros(n)
+        self._rings = np.zeros((2, n))   # both rings in one array: refresh is one percentile call
+        self.lateness = self._rings[0]
+        self.exec = self._rings[1]
         self.n = 0
         self.missed = 0
         self.overruns = 0
@@ -122,10 +123,10 @@ class _Timing:
     def refresh(self) -> LoopStats:
         m = min(self.n, len(self.lateness))
         if m:
-            lp = np.percentile(self.lateness[:m], [50, 99])
-            ep = np.percentile(self.exec[:m], [50, 99])
-            self.stats = LoopStats(float(lp[0]), float(lp[1]), float(self.lateness[:m].max()),
-                                   float(ep[0]), float(ep[1]), float(self.exec[:m].max()), self.missed, self.overruns)
+            rings = self._rings[:, :m]
+            (lp50, ep50), (lp99, ep99) = np.percentile(rings, [50, 99], axis=1).tolist()
+            lmax, emax = rings.max(axis=1).tolist()
+            self.stats = LoopStats(lp50, lp99, lmax, ep50, ep99, emax, self.missed, self.overruns)
         return self.stats
 
 

@@ -332,7 +332,9 @@ class SimArm:
         req = []
         for v in u:
             x = float(v)
-            req.append(max(-1.0, min(1.0, x)) if math.isfinite(x) else 0.0)
+            if not math.isfinite(x):
+                x = 0.0
+            req.append(1.0 if x > 1.0 else (-1.0 if x < -1.0 else x))
         with self._lock:
             self._sync_latches()
             self._requested = req
