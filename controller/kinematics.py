@@ -3,12 +3,16 @@
     r   = d1 + l2 cos q2 + l3 cos(q2 + q3)
     x_C = r cos q1,   y_C = r sin q1,   z_C = l1 + l2 sin q2 + l3 sin(q2 + q3)
 
-Lengths in metres, angles in radians.  :func:`forward` is vectorised over leading axes.
+Lengths in metres, angles in radians.  :func:`forward` is vectorised over leading axes;
+:func:`inverse_many` and :func:`jacobian_many` are the vectorised forms of :func:`inverse` and
+:func:`jacobian` (trajectory validation), which stay scalar for the per-cycle sampling (math on
+floats is several times faster than numpy on a single pose).
 """
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -57,21 +61,57 @@ def inverse(geometry: Geometry, point_m: Sequence[float]) -> np.ndarray:
     return np.array([q1, q2, q3])
 
 
+def _jacobian_terms(g: Geometry, q1: Any, q2: Any, q3: Any, cos: Callable[[Any], Any],
+                    sin: Callable[[Any], Any]) -> tuple[Any, ...]:
+    """r, dr/dq2, dr/dq3, dz/dq2, dz/dq3, cos q1, sin q1: with math's cos/sin for one pose (the
+    per-cycle path), numpy's for many (the same formulas, written once)."""
+    return (g.d1_m + g.l2_m * cos(q2) + g.l3_m * cos(q2 + q3),
+            -g.l2_m * sin(q2) - g.l3_m * sin(q2 + q3),
+            -g.l3_m * sin(q2 + q3),
+            g.l2_m * cos(q2) + g.l3_m * cos(q2 + q3),
+            g.l3_m * cos(q2 + q3),
+            cos(q1), sin(q1))
+
+
 def jacobian(geometry: Geometry, q: Sequence[float]) -> np.ndarray:
     """d(x_C, y_C, z_C)/dq, 3x3 [m/rad]; singular when sin q3 = 0 or r = 0."""
     q1, q2, q3 = (float(v) for v in q)
-    g = geometry
-    r = g.d1_m + g.l2_m * math.cos(q2) + g.l3_m * math.cos(q2 + q3)
-    dr2 = -g.l2_m * math.sin(q2) - g.l3_m * math.sin(q2 + q3)
-    dr3 = -g.l3_m * math.sin(q2 + q3)
-    dz2 = g.l2_m * math.cos(q2) + g.l3_m * math.cos(q2 + q3)
-    dz3 = g.l3_m * math.cos(q2 + q3)
-    c1, s1 = math.cos(q1), math.sin(q1)
+    r, dr2, dr3, dz2, dz3, c1, s1 = _jacobian_terms(geometry, q1, q2, q3, math.cos, math.sin)
     return np.array([
         [-r * s1, dr2 * c1, dr3 * c1],
         [r * c1, dr2 * s1, dr3 * s1],
         [0.0, dz2, dz3],
     ])
+
+
+def inverse_many(geometry: Geometry, points_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`inverse` vectorised over points of shape (..., 3): the joint angles [rad] and a mask
+    of the points :func:`inverse` accepts (the angles are NaN where the mask is False; call
+    :func:`inverse` on such a point for the reason).  Same branch, formulas and tolerances."""
+    p = np.asarray(points_m, dtype=float)
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    g = geometry
+    horizontal = np.hypot(x, y)
+    rho = horizontal - g.d1_m
+    zeta = z - g.l1_m
+    d = (rho * rho + zeta * zeta - g.l2_m ** 2 - g.l3_m ** 2) / (2.0 * g.l2_m * g.l3_m)
+    ok = np.isfinite(p).all(axis=-1) & (horizontal >= 1e-9) & (d <= 1.0 + 1e-12) & (d >= -1.0 - 1e-12)
+    d = np.where(ok, np.clip(d, -1.0, 1.0), np.nan)
+    q3 = -np.arccos(d)
+    q2 = np.arctan2(zeta, rho) - np.arctan2(g.l3_m * np.sin(q3), g.l2_m + g.l3_m * np.cos(q3))
+    q1 = np.where(ok, np.arctan2(y, x), np.nan)
+    return np.stack([q1, q2, q3], axis=-1), ok
+
+
+def jacobian_many(geometry: Geometry, q: np.ndarray) -> np.ndarray:
+    """:func:`jacobian` vectorised over joint angles of shape (..., 3); returns shape (..., 3, 3)."""
+    q = np.asarray(q, dtype=float)
+    q1 = q[..., 0]
+    r, dr2, dr3, dz2, dz3, c1, s1 = _jacobian_terms(geometry, q1, q[..., 1], q[..., 2], np.cos, np.sin)
+    zero = np.zeros_like(q1)
+    return np.stack([np.stack([-r * s1, dr2 * c1, dr3 * c1], axis=-1),
+                     np.stack([r * c1, dr2 * s1, dr3 * s1], axis=-1),
+                     np.stack([zero, dz2, dz3], axis=-1)], axis=-2)
 
 
 def singularity_margin(geometry: Geometry, q: np.ndarray | Sequence[float]) -> np.ndarray:

@@ -189,6 +189,11 @@ def point_to_point(q0: Sequence[float], q1: Sequence[float], limits: JointLimits
 
 # --------------------------------------------------------------------------- files
 
+#: Longest motion a trajectory file may describe [s] (repeat x the cycle's holds and moves).
+MAX_DURATION_S = 3600.0
+#: Most segments a trajectory file may expand to (repeat x the cycle's steps).
+MAX_SEGMENTS = 10_000
+
 @dataclass(frozen=True)
 class Step:
     """One entry of a file's ``cycle``: either ``hold_s`` or ``move_to`` with ``duration_s``."""
@@ -227,7 +232,8 @@ def from_mapping(data: object, *, source: str = "<trajectory>", geometry: Geomet
 
     Raises:
         ConfigError: a schema error, an unknown point name, an unreachable Cartesian point, a
-            ``path: line`` in joint space, or a load interval beyond the end.
+            ``path: line`` in joint space, a load interval beyond the end, or more motion than
+            :data:`MAX_DURATION_S` or :data:`MAX_SEGMENTS` (key ``repeat``).
     """
     spec_ = build(TrajectoryFile, data, source=source)
     geometry = geometry or Geometry()
@@ -246,6 +252,7 @@ def from_mapping(data: object, *, source: str = "<trajectory>", geometry: Geomet
         raise ConfigError(source, "cycle", [], "at least one step (hold_s or move_to)")
     if spec_.start not in joints:
         raise ConfigError(source, "start", spec_.start, f"one of the points: {', '.join(sorted(joints))}")
+    _check_size(spec_, source)
     segments: list[Segment] = []
     t = 0.0
     here = spec_.start
@@ -275,10 +282,34 @@ def from_mapping(data: object, *, source: str = "<trajectory>", geometry: Geomet
     return Trajectory(spec_.name, segments, spec_.load, geometry)
 
 
+def _check_size(spec_: TrajectoryFile, source: str) -> None:
+    """Refuse, before building anything, a file whose motion lasts longer than
+    :data:`MAX_DURATION_S` or has more than :data:`MAX_SEGMENTS` segments (what the per-step
+    limits alone allow, 1000 repeats of 3600 s holds, would take hours to build and check)."""
+    cycle_s = math.fsum(step.hold_s if step.hold_s is not None else step.duration_s or 0.0 for step in spec_.cycle)
+    total_s = spec_.repeat * cycle_s
+    if total_s > MAX_DURATION_S:
+        raise ConfigError(source, "repeat", spec_.repeat,
+                          f"at most {MAX_DURATION_S:g} s of motion in all: repeat {spec_.repeat} x {cycle_s:g} s "
+                          f"per cycle (its hold_s and duration_s) is {total_s:g} s; lower repeat or the holds")
+    count = spec_.repeat * len(spec_.cycle)
+    if count > MAX_SEGMENTS:
+        raise ConfigError(source, "repeat", spec_.repeat,
+                          f"at most {MAX_SEGMENTS} steps in all: repeat {spec_.repeat} x {len(spec_.cycle)} "
+                          f"steps per cycle is {count}; lower repeat or merge steps")
+
+
 # --------------------------------------------------------------------------- validation
 
 def validate(traj: Trajectory, arm: ArmConfig, dt_s: float = 0.01) -> None:
     """Check every sample (every ``dt_s`` and every segment end) against the arm's limits.
+
+    Vectorised per segment (numpy over the samples): a hold is one sample (its pose, at rest); a
+    joint-space move is sampled on the grid plus the quintic's exact speed and acceleration peaks
+    (a grid can step over them); a Cartesian line on the grid, with the inverse kinematics and
+    the Jacobian solved for all samples at once.  The error is the first failing sample in time,
+    its joints checked in order (position, speed, acceleration), then the singularity margin.  A
+    segment of the same shape as one already passed (the next cycle's) is not checked again.
 
     Raises:
         TrajectoryLimitError: naming the segment, the joint, the time and the limit broken.
@@ -288,26 +319,124 @@ def validate(traj: Trajectory, arm: ArmConfig, dt_s: float = 0.01) -> None:
     if traj.geometry != arm.geometry:
         raise ValueError(f"trajectory {traj.name!r} was built for {traj.geometry}, the arm {arm.name!r} "
                          f"has {arm.geometry}: build it with the arm's geometry")
-    lim = arm.limits
+    bounds = _Bounds.of(arm.limits)
+    passed: set[tuple[object, ...]] = set()
     for seg in traj.segments:
-        n = max(1, int(math.ceil((seg.t1_s - seg.t0_s) / dt_s)))
-        times = np.linspace(seg.t0_s, seg.t1_s, n + 1)
-        if seg.kind == "move":  # a grid can step over the quintic's peaks: check them exactly
-            times = np.sort(np.concatenate([times, seg.t0_s + (seg.t1_s - seg.t0_s) * _QUINTIC_PEAKS_TAU]))
-        for t in times:
-            try:
-                q, qd, qdd = seg.sample(float(t), traj.geometry)
-            except (kinematics.UnreachableError, np.linalg.LinAlgError) as exc:
-                raise TrajectoryLimitError(seg.label, 0, float(t), "reachability", float("nan"), str(exc)) from exc
-            _check_sample(seg.label, float(t), q, qd, qdd, lim, traj.geometry)
+        # A later cycle repeats a segment already checked, shifted in time: the same samples.
+        shape = (seg.kind, seg.q0, seg.q1, seg.c0, seg.c1, seg.t1_s - seg.t0_s)
+        if shape in passed:
+            continue
+        if seg.kind == "hold":
+            times = np.array([seg.t0_s])
+        else:
+            n = max(1, int(math.ceil((seg.t1_s - seg.t0_s) / dt_s)))
+            times = np.linspace(seg.t0_s, seg.t1_s, n + 1)
+            if seg.kind == "move":
+                times = np.sort(np.concatenate([times, seg.t0_s + (seg.t1_s - seg.t0_s) * _QUINTIC_PEAKS_TAU]))
+        q, qd, qdd, failure = _samples(seg, times, traj.geometry)
+        margin = kinematics.singularity_margin(traj.geometry, q)
+        _raise_first_breach(seg.label, times, q, qd, qdd, margin, bounds, arm.limits)
+        if failure is not None:
+            index, reason = failure
+            raise TrajectoryLimitError(seg.label, 0, float(times[index]), "reachability", float("nan"), reason)
+        passed.add(shape)
 
 
 #: Where the quintic's speed (tau = 1/2) and acceleration (tau = 1/2 -+ sqrt(3)/6) peak.
 _QUINTIC_PEAKS_TAU = np.array([0.5 - math.sqrt(3.0) / 6.0, 0.5, 0.5 + math.sqrt(3.0) / 6.0])
 
 
+def _samples(seg: Segment, times: np.ndarray, geometry: Geometry
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[int, str] | None]:
+    """q, q', q'' of shape (k, 3) at ``times`` (what :meth:`Segment.sample` gives at each), for
+    the samples before the first one that cannot be computed; ``failure`` is that sample's index
+    and the reason (an unreachable point or a singular Jacobian of a line), else None."""
+    if seg.kind == "hold":
+        rest = np.zeros((len(times), 3))
+        return np.tile(seg.q0, (len(times), 1)), rest, rest.copy(), None
+    dur = seg.t1_s - seg.t0_s
+    s, ds, dds = quintic(np.clip((times - seg.t0_s) / dur, 0.0, 1.0))  # type: ignore[arg-type]
+    if seg.kind == "move":
+        dq = np.subtract(seg.q1, seg.q0)
+        return np.add(seg.q0, s[:, None] * dq), (ds / dur)[:, None] * dq, (dds / (dur * dur))[:, None] * dq, None
+    assert seg.c0 is not None and seg.c1 is not None
+    dc = np.subtract(seg.c1, seg.c0)
+    x = np.add(seg.c0, s[:, None] * dc)
+    q, ok = kinematics.inverse_many(geometry, x)
+    failure: tuple[int, str] | None = None
+    if not ok.all():
+        k = int(np.argmin(ok))
+        try:
+            kinematics.inverse(geometry, x[k])
+        except kinematics.UnreachableError as exc:   # always: the mask is inverse's own test
+            failure = (k, str(exc))
+        q, x, s, ds, dds = q[:k], x[:k], s[:k], ds[:k], dds[:k]
+    jac = kinematics.jacobian_many(geometry, q)
+    xd = (ds / dur)[:, None] * dc
+    xdd = (dds / (dur * dur))[:, None] * dc
+    k, singular = _first_singular(jac)
+    if singular is not None:
+        failure = (k, singular)
+        q, jac, xd, xdd = q[:k], jac[:k], xd[:k], xdd[:k]
+    qd = _solve(jac, xd)
+    delta = 1e-6          # J' q' by a central difference of J along q', as Segment.sample
+    jdot_qd = np.matmul(kinematics.jacobian_many(geometry, q + delta * qd)
+                        - kinematics.jacobian_many(geometry, q - delta * qd), qd[..., None])[..., 0] / (2 * delta)
+    return q, qd, _solve(jac, xdd - jdot_qd), failure
+
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve a[i] x[i] = b[i] for stacks (k, 3, 3) and (k, 3)."""
+    return np.linalg.solve(a, b[..., None])[..., 0] if len(a) else np.zeros((0, 3))
+
+
+def _first_singular(jac: np.ndarray) -> tuple[int, str | None]:
+    """The index of the first Jacobian numpy cannot invert and its error, else (len, None)."""
+    try:
+        np.linalg.inv(jac)
+        return len(jac), None
+    except np.linalg.LinAlgError:
+        for k, one in enumerate(jac):           # rare: find which one, as the scalar solve would
+            try:
+                np.linalg.inv(one)
+            except np.linalg.LinAlgError as exc:
+                return k, str(exc)
+    return len(jac), None
+
+
+@dataclass(frozen=True)
+class _Bounds:
+    """The joint limits as arrays for the vectorised checks."""
+
+    q_min: np.ndarray
+    q_max: np.ndarray
+    v_max: np.ndarray
+    a_max: np.ndarray
+    margin: float
+
+    @staticmethod
+    def of(lim: JointLimits) -> "_Bounds":
+        return _Bounds(np.array(lim.q_min_rad), np.array(lim.q_max_rad), np.array(lim.v_max_rad_s),
+                       np.array(lim.a_max_rad_s2), lim.singular_margin_rad)
+
+
+def _raise_first_breach(label: str, times: np.ndarray, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
+                        margin: np.ndarray, b: _Bounds, lim: JointLimits) -> None:
+    """Raise for the first sample breaking a limit (in the order of :func:`_check_sample`)."""
+    # Columns: joint 1 q, q', q'', joint 2 q, q', q'', joint 3 ..., then the margin.  A NaN
+    # position fails (it is not within the range); NaN speeds or margins do not, as before.
+    broken = np.concatenate([np.stack([~((b.q_min <= q) & (q <= b.q_max)), np.abs(qd) > b.v_max,
+                                       np.abs(qdd) > b.a_max], axis=-1).reshape(len(q), 9),
+                             (margin < b.margin)[:, None]], axis=1)
+    rows = np.flatnonzero(broken.any(axis=1))
+    if len(rows):
+        i = int(rows[0])
+        _check_sample(label, float(times[i]), q[i], qd[i], qdd[i], lim, margin=float(margin[i]))
+        raise AssertionError(f"the vectorised check and _check_sample disagree at {label} t = {times[i]}")
+
+
 def _check_sample(label: str, t: float, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray,
-                  lim: JointLimits, geometry: Geometry) -> None:
+                  lim: JointLimits, margin: float) -> None:
     for j in range(3):
         if not (lim.q_min_rad[j] <= q[j] <= lim.q_max_rad[j]):
             raise TrajectoryLimitError(label, j + 1, t, "q [rad]", float(q[j]),
@@ -318,7 +447,6 @@ def _check_sample(label: str, t: float, q: np.ndarray, qd: np.ndarray, qdd: np.n
         if abs(qdd[j]) > lim.a_max_rad_s2[j]:
             raise TrajectoryLimitError(label, j + 1, t, "|q''| [rad/s^2]", float(abs(qdd[j])),
                                        f"{lim.a_max_rad_s2[j]:.4g} rad/s^2")
-    margin = float(kinematics.singularity_margin(geometry, q))
     if margin < lim.singular_margin_rad:
         raise TrajectoryLimitError(label, 0, t, "singularity margin", margin,
                                    f">= {lim.singular_margin_rad:.4g} (elbow or base-axis singularity)")
@@ -326,5 +454,6 @@ def _check_sample(label: str, t: float, q: np.ndarray, qd: np.ndarray, qdd: np.n
 
 __all__ = [
     "Segment", "LoadInterval", "Trajectory", "TrajectoryFile", "Step", "TrajectoryLimitError",
-    "quintic", "move_duration_s", "point_to_point", "from_mapping", "validate",
+    "quintic", "move_duration_s", "point_to_point", "from_mapping", "validate", "MAX_DURATION_S",
+    "MAX_SEGMENTS",
 ]

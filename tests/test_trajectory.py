@@ -225,3 +225,113 @@ def test_validation_refuses_a_trajectory_built_for_another_geometry():
     with pytest.raises(ValueError, match="build it with the arm's geometry"):
         tr.validate(other, ARM)
     tr.validate(tr.from_mapping(data), ARM)  # the default geometry is the shipped arm's
+
+
+# ------------------------------------------------------------------------------ size caps and the vectorised check
+
+def paper_with(**changes) -> dict:
+    return {**read_yaml(shipped("trajectories/paper.yaml")), "load": [], **changes}
+
+
+@pytest.mark.parametrize("changes,fragment", [
+    ({"repeat": 1000, "cycle": [{"hold_s": 3600.0}]}, "repeat 1000 x 3600 s per cycle"),
+    ({"repeat": 81, "cycle": [{"hold_s": 40.0}, {"move_to": "G", "duration_s": 5.0}, {"move_to": "S", "duration_s": 5.0}]},
+     "repeat 81 x 50 s per cycle (its hold_s and duration_s) is 4050 s"),
+    ({"repeat": 1000, "cycle": [{"hold_s": 0.01}] * 11}, "repeat 1000 x 11 steps per cycle is 11000"),
+])
+def test_too_much_motion_is_refused_before_anything_is_built(changes, fragment):
+    with pytest.raises(ConfigError) as info:
+        tr.from_mapping(paper_with(**changes), source="long.yaml")
+    err = info.value
+    assert (err.source, err.key, err.value) == ("long.yaml", "repeat", changes["repeat"])
+    assert fragment in str(err) and "lower repeat" in str(err)
+    assert tr.from_mapping(paper_with(repeat=240)).duration_s == tr.MAX_DURATION_S  # exactly an hour is legal
+
+
+def reference_verdict(traj: tr.Trajectory, arm: ArmConfig, dt_s: float = 0.01):
+    """The validation as it was, one Segment.sample per grid time, for comparison."""
+    lim = arm.limits
+    for seg in traj.segments:
+        n = max(1, int(math.ceil((seg.t1_s - seg.t0_s) / dt_s)))
+        times = np.linspace(seg.t0_s, seg.t1_s, n + 1)
+        if seg.kind == "move":
+            times = np.sort(np.concatenate([times, seg.t0_s + (seg.t1_s - seg.t0_s) * tr._QUINTIC_PEAKS_TAU]))
+        for t in times:
+            try:
+                q, qd, qdd = seg.sample(float(t), traj.geometry)
+            except (kin.UnreachableError, np.linalg.LinAlgError):
+                return (seg.label, 0, "reachability", float(t))
+            for j in range(3):
+                for quantity, broken in (("q [rad]", not lim.q_min_rad[j] <= q[j] <= lim.q_max_rad[j]),
+                                         ("|q'| [rad/s]", abs(qd[j]) > lim.v_max_rad_s[j]),
+                                         ("|q''| [rad/s^2]", abs(qdd[j]) > lim.a_max_rad_s2[j])):
+                    if broken:
+                        return (seg.label, j + 1, quantity, float(t))
+            if kin.singularity_margin(traj.geometry, q) < lim.singular_margin_rad:
+                return (seg.label, 0, "singularity margin", float(t))
+    return None
+
+
+def verdict(traj: tr.Trajectory, arm: ArmConfig, dt_s: float = 0.01):
+    try:
+        tr.validate(traj, arm, dt_s)
+    except tr.TrajectoryLimitError as err:
+        return (err.segment, err.joint, err.quantity, err.time_s)
+    return None
+
+
+@pytest.mark.parametrize("name", ["paper", "paper x12", "cartesian-line.yaml", "cartesian-joint.yaml",
+                                  "bad-joint-limit.yaml", "bad-too-fast.yaml", "bad-singular.yaml"])
+def test_vectorised_validation_gives_the_verdicts_of_the_sample_by_sample_one(name):
+    if name.startswith("paper"):
+        traj = tr.from_mapping(paper_with(repeat=12 if "x12" in name else 3), geometry=ARM.geometry)
+    else:
+        traj = load(name)
+    expected = reference_verdict(traj, ARM)
+    assert (expected is None) == (not name.startswith("bad"))
+    assert verdict(traj, ARM) == expected
+
+
+joint_pose = st.tuples(st.floats(-2.8, 2.8), st.floats(-0.6, 2.4), st.floats(-2.6, 0.3))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(joint_pose, st.floats(0.3, 15.0)), min_size=1, max_size=4), st.booleans())
+def test_vectorised_validation_agrees_on_random_moves_and_lines(steps, cartesian):
+    """Random joint moves, or straight lines between the C points of the same poses: whatever
+    the reference says (pass, a limit, a singular or unreachable sample), validate says too."""
+    g = ARM.geometry
+    segs, t, here = [], 0.0, (0.0, 0.4, -0.9)
+    for k, (pose, dur) in enumerate(steps):
+        if cartesian:
+            c0, c1 = tuple(kin.forward(g, here)), tuple(kin.forward(g, pose))
+            try:
+                q0, q1 = tuple(kin.inverse(g, c0)), tuple(kin.inverse(g, c1))
+            except kin.UnreachableError:
+                return                                  # an end point on the base axis: not a line file
+            segs.append(tr.Segment(f"s{k}", "line", t, t + dur, q0, q1, c0, c1))
+        else:
+            segs.append(tr.Segment(f"s{k}", "move", t, t + dur, here, pose))
+        t, here = t + dur, pose
+    traj = tr.Trajectory("random", segs, geometry=g)
+    expected = reference_verdict(traj, ARM, 0.05)
+    got = verdict(traj, ARM, 0.05)
+    assert (got is None) == (expected is None)
+    if expected is not None:
+        assert got[:3] == expected[:3] and got[3] == pytest.approx(expected[3], abs=1e-12)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.floats(-0.7, 0.7), st.floats(-0.7, 0.7), st.floats(-0.4, 0.9)), min_size=1, max_size=8))
+def test_the_vectorised_kinematics_validation_uses_match_the_scalar_ones(points):
+    g = ARM.geometry
+    q, ok = kin.inverse_many(g, np.array(points))
+    for p, qi, oki in zip(points, q, ok):
+        try:
+            expected = kin.inverse(g, p)
+        except kin.UnreachableError:
+            assert not oki and np.isnan(qi).all()
+            continue
+        assert oki
+        np.testing.assert_allclose(qi, expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(kin.jacobian_many(g, qi[None])[0], kin.jacobian(g, expected), rtol=0, atol=1e-12)
