@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import socket
 import sys
@@ -287,6 +288,17 @@ def _run_geometry(header: dict[str, Any]) -> Geometry:
 
 # --------------------------------------------------------------------------- argument parsing
 
+def positive_seconds(text: str) -> float:
+    """An argparse type: a finite number of seconds > 0 (nan, inf, 0 and negatives are usage errors)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not math.isfinite(value) or value <= 0.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a finite number of seconds greater than 0")
+    return value
+
+
 def _common_options(defaults: bool) -> argparse.ArgumentParser:
     """--socket, --json, --timeout, accepted before and after the command.  The copy on the
     subcommands suppresses its defaults so that it never overwrites a value given before."""
@@ -294,7 +306,7 @@ def _common_options(defaults: bool) -> argparse.ArgumentParser:
     kw: dict[str, Any] = {} if defaults else {"default": argparse.SUPPRESS}
     common.add_argument("--socket", help="daemon socket (default $SCORBOT_SOCKET, else the standard places)", **kw)
     common.add_argument("--json", action="store_true", help="machine-readable output", **kw)
-    common.add_argument("--timeout", type=float, help="seconds to wait for each reply (default 10)",
+    common.add_argument("--timeout", type=positive_seconds, help="seconds to wait for each reply (default 10)",
                         **(kw or {"default": 10.0}))
     return common
 
@@ -315,7 +327,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--controller", choices=protocol.CONTROLLERS, default="dhp")
     run.add_argument("--wait", action="store_true", help="wait for the end; print the indices beside Table 1")
     watch = sub.add_parser("watch", parents=[common], help="live status until Ctrl-C")
-    watch.add_argument("--interval", type=float, default=0.25, help="seconds between updates")
+    watch.add_argument("--interval", type=positive_seconds, default=0.25, help="seconds between updates")
     watch.add_argument("--count", type=int, default=None, help="stop after this many updates")
     rep = sub.add_parser("report", parents=[common], help="indices and figures of a recorded run")
     rep.add_argument("run", help="a run directory, or a run's name from scorbotctl runs")

@@ -216,3 +216,21 @@ def test_format_helpers() -> None:
                                      "faults": [{"kind": "following_error", "joint": 2, "category": 1,
                                                  "time_s": 1.0, "cause": "e2 = 0.3 rad > 0.25"}]})
     assert "yes no yes" in text and "nan" in text and "following_error, joint 2 (category 1" in text
+
+
+@pytest.mark.parametrize("value", ["nan", "-1", "inf", "0", "soon"])
+def test_timeout_and_interval_take_only_finite_positive_seconds(value: str, capsys: pytest.CaptureFixture) -> None:
+    for argv in (["--timeout", value, "status"], ["status", "--timeout", value], ["watch", "--interval", value]):
+        assert ctl(None, *argv)[0] == 2
+        usage = capsys.readouterr().err
+        assert "usage: scorbotctl" in usage and repr(value) in usage and "Traceback" not in usage
+    assert cli.build_parser().parse_args(["--timeout", "2.5", "status"]).timeout == 2.5
+
+
+def test_run_reads_a_file_itself_and_refuses_a_fifo(tmp_path: Path) -> None:
+    import os
+
+    fifo = tmp_path / "t.yaml"
+    os.mkfifo(fifo)                      # reading it would block scorbotctl for ever
+    code, _, err = ctl(None, "run", str(fifo), socket=tmp_path / "never.sock")
+    assert code == 2 and str(fifo) in err and "a FIFO" in err
