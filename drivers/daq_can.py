@@ -240,7 +240,8 @@ class DaqCanDriver(Driver):
 
     def write(self, command: Command) -> None:
         """Send one DAC frame: clamp(u) * mv_per_u limited to mv_limit, ctrl enable / e-stop bits.
-        A command without ``enable`` (or with ``estop``) sends 0 mV.
+        A command without ``enable`` (or with ``estop``) sends 0 mV, and sends it even when the
+        receive thread has failed (the error is raised after the frame went out).
 
         Raises:
             DriverIOError: the driver is not open, or the bus / Notifier thread failed.
@@ -252,7 +253,7 @@ class DaqCanDriver(Driver):
         elif command.enable:
             ctrl |= cc.CTRL_ENABLE
             mv = cc.u_to_mv(self.clamp_u(command.u), self.options.mv_per_u, self.options.mv_limit)
-        self._send_dac(mv, ctrl)
+        self._send_dac(mv, ctrl, zeroing=not ctrl & cc.CTRL_ENABLE)
 
     def clear_faults(self) -> None:
         """Send a DAC frame with ctrl bit 2 (clear latched faults), 0 mV and enable off, so a
@@ -296,10 +297,18 @@ class DaqCanDriver(Driver):
         self._seq = (self._seq + 1) & 0xFF
         return cc.Dac(self.options.node_id, mv, ctrl, self._seq)
 
-    def _send_dac(self, mv: tuple[int, int, int], ctrl: int) -> None:
-        self._check_link()
+    def _send_dac(self, mv: tuple[int, int, int], ctrl: int, *, zeroing: bool = False) -> None:
+        """Send a DAC frame on a healthy link.  A ``zeroing`` frame (outputs off) goes out before
+        the receive thread is checked: sending does not need it, and a node left at its last DAC
+        value until its own watchdog is what a failed safe write must never cause."""
+        if not zeroing:
+            self._check_link()
+        elif not self._open:
+            raise DriverIOError("daq-can: the driver is not open")
         self._send(self._dac_frame(mv, ctrl))
         self._last_dac_mv = mv
+        if zeroing:
+            self._check_link()
 
     def _heartbeat_ok(self) -> bool:
         hb = self._router.heartbeat if self._router else None

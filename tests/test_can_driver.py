@@ -381,8 +381,39 @@ def test_a_listener_fault_becomes_a_driver_io_error_not_silence(rig):
     rig.driver.notifier.add_listener(broken_listener)
     with pytest.raises(DriverIOError, match="RuntimeError: listener bug"):
         rig.driver.read()
-    with pytest.raises(DriverIOError):
-        rig.driver.write(Command())
+    with pytest.raises(DriverIOError, match="listener bug"):   # a motion command is not sent
+        rig.driver.write(Command((0.2, 0.0, 0.0), enable=True))
+    for safe in (Command(), Command(estop=True)):              # a safe one is sent, then raises
+        with pytest.raises(DriverIOError, match="listener bug"):
+            rig.driver.write(safe)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_a_safe_write_zeroes_the_node_even_after_the_receive_thread_died(channel):
+    # A node watchdog far longer than the poll below: only the safe frame can zero the outputs.
+    rig = CanRig(ARM, channel, TOLERANT_OPTIONS, SimArmOptions(watchdog_timeout_s=10.0))
+    try:
+        drive = Command((0.2, 0.0, 0.0), enable=True)
+        rig.driver.write(drive)
+        poll(rig, lambda fb: rig.sim.applied[0] > 0.0, deadline_s=5.0, command=drive)
+
+        def broken_listener(msg):
+            raise RuntimeError("listener bug")
+
+        rig.driver.notifier.add_listener(broken_listener)
+        with pytest.raises(DriverIOError, match="listener bug"):
+            while True:                        # until the broken listener has met a frame
+                rig.driver.read()
+                rig.driver.write(drive)
+        assert rig.sim.applied[0] > 0.0        # the node still drives: the watchdog has not fired
+        with pytest.raises(DriverIOError, match="listener bug"):
+            rig.driver.write(Command())
+        end = time.monotonic() + 5.0
+        while rig.sim.applied != (0.0, 0.0, 0.0):
+            assert time.monotonic() < end, f"the node still applies {rig.sim.applied} after the safe write"
+            time.sleep(0.01)
+    finally:
+        rig.close()
 
 
 @pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
