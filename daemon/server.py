@@ -1,6 +1,7 @@
 """The operator socket: a Unix stream server speaking :mod:`daemon.protocol`.
 
-One acceptor thread, one thread per client up to ``max_clients`` (more are answered "refused" and
+One acceptor thread, one thread per client up to ``max_clients``, plus one reserved slot that
+serves a single stop / estop / status when they are all taken (more are answered "refused" and
 closed).  Each client thread reads lines, checks them with :func:`protocol.decode_request` and
 hands them to :class:`CommandHandler`, which talks to the control loop only through
 ``submit()`` (motion and state commands) and ``status()`` (a snapshot published each cycle).
@@ -179,9 +180,23 @@ def _run_entry(summary: Any) -> dict[str, Any]:
 
 Handler = Callable[[Request, Peer], Reply]
 
+#: What a client on the reserved slot may ask (one request per connection): the operator's way
+#: to stop the arm when idle or hostile clients hold every ordinary slot.
+RESERVED_COMMANDS = frozenset({"stop", "estop", "status", "ping"})
+#: A client on the reserved slot must send its request within this long [s] (it cannot camp there).
+RESERVED_WAIT_S = 2.0
+#: Longest request line on the reserved slot [bytes] (its commands take no arguments).
+RESERVED_LINE_BYTES = 4096
+
 
 class OperatorServer:
     """Listens on ``path``; call :meth:`start` once and :meth:`close` once (idempotent).
+
+    Up to ``max_clients`` clients are served, each closed after ``idle_timeout_s`` of silence.
+    When they are all taken, one more client gets the reserved slot: it is served a single
+    request if that is one of :data:`RESERVED_COMMANDS` sent within :data:`RESERVED_WAIT_S`
+    (anything else is refused "too many clients"), then closed, so stop and estop always get
+    through.  Clients beyond that are refused at once.
 
     Raises (from :meth:`start`):
         OSError: the path is taken by a live server or by something that is not a socket, or the
@@ -198,6 +213,7 @@ class OperatorServer:
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._clients: set[socket.socket] = set()
+        self._reserved: socket.socket | None = None     # the one client on the reserved slot
         self._lock = threading.Lock()
         self.served = 0            # requests answered (for statistics)
 
@@ -233,7 +249,7 @@ class OperatorServer:
             except FileNotFoundError:
                 pass
         with self._lock:
-            clients = list(self._clients)
+            clients = [*self._clients, *([self._reserved] if self._reserved is not None else [])]
         for c in clients:
             _shutdown(c)
 
@@ -247,7 +263,7 @@ class OperatorServer:
     @property
     def client_count(self) -> int:
         with self._lock:
-            return len(self._clients)
+            return len(self._clients) + (self._reserved is not None)
 
     def _remove_stale(self) -> None:
         try:
@@ -303,20 +319,60 @@ class OperatorServer:
 
     def _admit(self, conn: socket.socket) -> None:
         conn.setblocking(True)
+        serve: Callable[[socket.socket], None] | None = None
         with self._lock:
-            full = len(self._clients) >= self.max_clients
-            if not full:
+            if len(self._clients) < self.max_clients:
                 self._clients.add(conn)
-        if full:
-            reply = Reply.error(protocol.REFUSED, f"too many clients ({self.max_clients}); try again later")
+                serve = self._serve
+            elif self._reserved is None:
+                self._reserved = conn
+                serve = self._serve_reserved
+        if serve is None:
             try:
                 conn.settimeout(0.5)
-                conn.sendall(protocol.encode_reply(reply))
+                conn.sendall(protocol.encode_reply(self._full_reply()))
             except OSError:
                 pass
             _shutdown(conn)
             return
-        threading.Thread(target=self._serve, args=(conn,), name="scorbotd-client", daemon=True).start()
+        threading.Thread(target=serve, args=(conn,), name="scorbotd-client", daemon=True).start()
+
+    def _full_reply(self, request_id: Any = None) -> Reply:
+        return Reply.error(protocol.REFUSED, f"too many clients ({self.max_clients}); while full only "
+                           f"{', '.join(sorted(RESERVED_COMMANDS))} are served, one per connection; "
+                           "try again later", request_id)
+
+    def _serve_reserved(self, conn: socket.socket) -> None:
+        """One request of :data:`RESERVED_COMMANDS` (else the "too many clients" refusal), then close."""
+        peer = peer_credentials(conn)
+        reply: Reply | None = None
+        try:
+            line = _read_line(conn, RESERVED_LINE_BYTES, time.monotonic() + RESERVED_WAIT_S)
+            reply = self._answer_reserved(line, peer)
+        except OSError:
+            pass
+        finally:
+            with self._lock:        # free before replying: the client's next connection finds it free
+                self._reserved = None
+        try:
+            if reply is not None:
+                self._send(conn, reply)
+        except OSError:
+            pass
+        finally:
+            _shutdown(conn)
+
+    def _answer_reserved(self, line: bytes | None, peer: Peer) -> Reply:
+        if line is None:
+            return self._full_reply()
+        try:
+            request = protocol.decode_request(line)
+        except protocol.ProtocolError as exc:
+            return Reply.error(exc.code, exc.message, exc.request_id)
+        if request.cmd not in RESERVED_COMMANDS:
+            return self._full_reply(request.id)
+        log.info("reserved_slot_used", cmd=request.cmd, peer_uid=peer.uid, peer_pid=peer.pid)
+        return self._answer(line, peer)
 
     # ---- one client
 
@@ -373,6 +429,26 @@ class OperatorServer:
     def _send(self, conn: socket.socket, reply: Reply) -> None:
         conn.sendall(protocol.encode_reply(reply))
         self.served += 1
+
+
+def _read_line(conn: socket.socket, limit: int, deadline: float) -> bytes | None:
+    """The first line from ``conn`` (without its newline), or None when the peer closes, stays
+    silent or dribbles bytes past ``deadline`` (monotonic), or sends more than ``limit`` bytes."""
+    buf = b""
+    while b"\n" not in buf:
+        left = deadline - time.monotonic()
+        if left <= 0 or len(buf) > limit:
+            return None
+        conn.settimeout(left)
+        try:
+            chunk = conn.recv(limit + 1)
+        except TimeoutError:
+            return None
+        if not chunk:
+            return None
+        buf += chunk
+    line = buf.split(b"\n", 1)[0]
+    return line if len(line) < limit else None
 
 
 def _shutdown(conn: socket.socket) -> None:

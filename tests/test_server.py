@@ -183,29 +183,42 @@ def test_pipelined_requests_are_answered_in_order(served) -> None:
     assert [json.loads(x)["id"] for x in buf.splitlines()] == list(range(20))
 
 
-def test_client_cap_refuses_the_extra_client(served) -> None:
-    server, _ = served
-    held = [connect(server) for _ in range(4)]
+def test_a_full_server_still_serves_stop_estop_status_on_its_reserved_slot(served, monkeypatch) -> None:
+    server, loop = served
+    monkeypatch.setattr("daemon.server.RESERVED_WAIT_S", 0.3)      # a silent client is not waited for long
+    held = [connect(server) for _ in range(4)]                       # every ordinary slot, idle
     try:
         for s in held:
             assert ask(s, protocol.encode_request("ping"))["ok"]
-        with connect(server) as extra:                    # answered without asking, then closed
-            reply = json.loads(extra.makefile("rb").readline())
-            assert reply["code"] == "refused" and "too many clients" in reply["message"]
-        code, _, err = _ctl_status(server.path)            # scorbotctl shows the daemon's reason
-        assert code == 1 and "too many clients" in err
+        code, out, err = _ctl("stop", server.path)                   # scorbotctl gets through
+        assert code == 1 and "needs ENABLED" in err and "too many" not in err
+        assert [r.kind for r in loop.requests] == ["stop"]
+        assert _ctl("status", server.path)[0] == 0
+        with connect(server) as extra:                               # anything else: refused, closed
+            reply = ask(extra, protocol.encode_request("start", request_id=9))
+            assert reply["code"] == "refused" and reply["id"] == 9 and "too many clients" in reply["message"]
+            assert "estop" in reply["message"] and extra.recv(10) == b""
+        assert [r.kind for r in loop.requests] == ["stop"]
+        with connect(server) as camper:                              # the reserved slot taken...
+            with connect(server) as third:                           # ...a further client: refused at once
+                reply = json.loads(third.makefile("rb").readline())
+                assert reply["code"] == "refused" and "too many clients" in reply["message"]
+            reply = json.loads(camper.makefile("rb").readline())     # the silent one: refused after the wait
+            assert reply["code"] == "refused"
+        assert _ctl("estop", server.path)[0] == 1                    # and the slot is free again
+        assert [r.kind for r in loop.requests] == ["stop", "estop"]
     finally:
         for s in held:
             s.close()
 
 
-def _ctl_status(path: Path) -> tuple[int, str, str]:
+def _ctl(command: str, path: Path) -> tuple[int, str, str]:
     import io
 
     from daemon import cli
 
     out, err = io.StringIO(), io.StringIO()
-    return cli.main(["status", "--socket", str(path)], out, err), out.getvalue(), err.getvalue()
+    return cli.main([command, "--socket", str(path)], out, err), out.getvalue(), err.getvalue()
 
 
 def test_many_clients_at_once(served) -> None:
