@@ -64,7 +64,8 @@ class ServiceSection:
                                          "$XDG_STATE_HOME/scorbot/runs or /var/lib/scorbot/runs")
     log_level: Literal["debug", "info", "warning", "error"] = spec("info", doc="lowest level logged")
     status_summary_interval_s: float = spec(60.0, ge=0.5, le=86400.0, doc="period of the loop-statistics log line")
-    max_clients: int = spec(16, ge=1, le=256, doc="simultaneous socket clients; more are refused")
+    max_clients: int = spec(16, ge=1, le=256, doc="simultaneous socket clients; when all are taken, one more "
+                                                  "is served a single stop/estop/status, the rest are refused")
     client_idle_timeout_s: float = spec(300.0, gt=0.0, le=86400.0, doc="a silent client is closed after this")
     reply_timeout_s: float = spec(5.0, gt=0.0, le=120.0, doc="longest wait for the loop to take a command")
 
