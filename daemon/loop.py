@@ -243,15 +243,17 @@ class ControlLoop:
         self._end_session("shutdown")
         self._finish_ending()
         self.driver.close()
-        self._writer.stop()
-        self._release_gc()
-        self._opened = False
-        while True:   # nobody will take these any more: answer them
+        while True:   # nobody will take these any more: answer them, drop their run directories
             try:
                 p = self._requests.get_nowait()
             except queue.Empty:
                 break
+            if p.session is not None:
+                self._writer.discard(p.session)
             self._resolve(p, OperatorReply.refused("the daemon is shutting down"))
+        self._writer.stop()
+        self._release_gc()
+        self._opened = False
 
     def submit(self, request: OperatorRequest) -> concurrent.futures.Future:
         """Queue a request for the next cycle (thread-safe).  A "run" or "home" request is
@@ -539,6 +541,12 @@ class ControlLoop:
                 p = self._requests.get_nowait()
             except queue.Empty:
                 return
+            if not p.future.set_running_or_notify_cancel():
+                # The server cancelled it (its reply timed out; the client was told it will not
+                # run): skip it, and its run directory goes.
+                if p.session is not None:
+                    self._writer.discard(p.session)
+                continue
             try:
                 reply = self._handle(p, now)
             except Exception as exc:  # a bug must not stop the loop: answer and keep the arm safe
@@ -555,6 +563,9 @@ class ControlLoop:
         if kind == "reset":
             if m.state not in LATCHED:
                 return OperatorReply.refused(m.refusal(Event.RESET, tuple(self._homed)))
+            if self._pending_reset is not None:
+                return OperatorReply.refused(f"state {m.state.name}: a reset is already in progress; "
+                                             "wait for its answer")
             try:
                 self.driver.clear_faults()
             except (OSError, TimeoutError, ValueError) as exc:

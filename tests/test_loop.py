@@ -144,3 +144,41 @@ def test_run_on_a_real_clock_returns_after_shutdown_from_another_thread():
     t.join(timeout=5)
     assert not t.is_alive() and loop.finished and loop.state is State.DISABLED
     loop.close()
+
+
+def test_a_cancelled_request_is_skipped_and_its_run_directory_removed(tmp_path):
+    rig = DaemonRig(run_root=tmp_path)
+    try:
+        start = rig.loop.submit(OperatorRequest("start", source="test"))
+        assert start.cancel()                       # what the server does when its reply timed out
+        rig.cycles(2)
+        assert rig.state is State.DISABLED and rig.sim.enabled == (False, False, False)
+        assert rig.request("start").ok
+        run = rig.loop.submit(OperatorRequest("run", trajectory=short_move(rig), controller="pd", source="test"))
+        [run_dir] = list(tmp_path.iterdir())        # made in submit, in the caller's thread
+        assert run.cancel()
+        rig.cycles(2)
+        rig.loop.drain_telemetry()
+        assert rig.state is State.ENABLED and rig.loop.status().run is None
+        assert not run_dir.exists()
+    finally:
+        rig.close()
+
+
+def test_requests_never_taken_are_refused_at_close_and_leave_no_run_directory(tmp_path):
+    rig = DaemonRig(run_root=tmp_path)
+    fut = rig.loop.submit(OperatorRequest("home", source="test"))
+    assert len(list(tmp_path.iterdir())) == 1
+    rig.close()
+    assert fut.result(timeout=0).code == "refused"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_second_reset_in_the_same_cycle_is_refused_not_lost(rig):
+    assert rig.request("estop").ok
+    first = rig.loop.submit(OperatorRequest("reset", source="test"))
+    second = rig.loop.submit(OperatorRequest("reset", source="test"))
+    rig.cycles(3)
+    assert first.done() and second.done()
+    assert first.result().ok and rig.state is State.DISABLED
+    assert second.result().code == "refused" and "already in progress" in second.result().message
