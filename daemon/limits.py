@@ -3,8 +3,10 @@
 In order, per joint (limits from ``ArmConfig.limits``):
 
 1. soft position limits: a homed joint beyond its soft limit gets no drive pushing it further out
-   (the component of u pointing outward is removed); a breach *while moving outward* by more than
-   ``SafetyConfig.soft_limit_margin_rad`` is reported (the loop makes it a category-1 fault);
+   (the component of u pointing outward is removed); a breach by more than
+   ``SafetyConfig.soft_limit_margin_rad`` *while moving outward* faster than
+   ``soft_limit_deadband_rad_s`` is reported (the loop makes it a category-1 fault; the deadband
+   keeps the velocity noise of an arm resting on its end stop from counting as motion);
 2. velocity limit: above ``velocity_limit_factor * v_max`` the drive pushing the joint faster in
    its direction of motion is removed;
 3. saturation to the driver's ``u_limit``;
@@ -48,6 +50,7 @@ class LimitChain:
               homed: Sequence[bool]) -> LimitResult:
         lim = self.limits
         margin = self.safety.soft_limit_margin_rad
+        deadband = self.safety.soft_limit_deadband_rad_s
         vmax_factor = self.safety.velocity_limit_factor
         out = [0.0, 0.0, 0.0]
         pos_l = [False, False, False]
@@ -66,12 +69,12 @@ class LimitChain:
                 if q[j] > lim.q_max_rad[j]:
                     if v > 0.0:
                         v, pos_l[j] = 0.0, True
-                    if q[j] > lim.q_max_rad[j] + margin and qd[j] > 0.0 and breach is None:
+                    if q[j] > lim.q_max_rad[j] + margin and qd[j] > deadband and breach is None:
                         breach = j + 1
                 elif q[j] < lim.q_min_rad[j]:
                     if v < 0.0:
                         v, pos_l[j] = 0.0, True
-                    if q[j] < lim.q_min_rad[j] - margin and qd[j] < 0.0 and breach is None:
+                    if q[j] < lim.q_min_rad[j] - margin and qd[j] < -deadband and breach is None:
                         breach = j + 1
             # 2. velocity: no drive that makes an over-speed joint faster.
             if abs(qd[j]) > vmax_factor * lim.v_max_rad_s[j] and v * qd[j] > 0.0:

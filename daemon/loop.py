@@ -495,7 +495,7 @@ class ControlLoop:
     # ------------------------------------------------------------------ faults and transitions
     def _fault(self, kind: str, cause: str, now: float, joint: int | None = None) -> None:
         spec_ = FAULTS[kind]
-        if self._machine.state in LATCHED and any(f.kind == kind and f.joint == joint for f in self._machine.faults):
+        if self._machine.is_repeat(kind, joint):
             return
         before = self._machine.state
         record = FaultRecord(now, self._cycle, kind, spec_.category, cause, joint)

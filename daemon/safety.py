@@ -19,7 +19,8 @@ Rules (enforced here, tested by hypothesis over random event sequences):
   to DISABLED: a reset never starts motion; motion needs a fresh ``start`` afterwards;
 - ENABLED is always entered holding the *measured* pose (the loop captures it on entry);
 - a category-0 fault powers off in the same cycle; a category-1 fault stops along the braking
-  profile and then powers off (a second category-1 fault while stopping powers off at once);
+  profile and then powers off (a second, different category-1 fault while stopping powers off at
+  once; a repeat of the kind and joint being braked for is not a new fault);
   category 2 (operator stop, finished or stale trajectory) stops and keeps holding.
 
 See docs/safety.md for the table in prose and every fault with its category.
@@ -178,6 +179,9 @@ class SafetyConfig:
     stop_settle_s: float = spec(0.2, ge=0.0, le=10.0, doc="hold after the braking profile before the stop counts as done")
     soft_limit_margin_rad: float = spec(0.01, ge=0.0, le=0.5,
                                         doc="beyond a soft limit by more than this while moving outward is a fault")
+    soft_limit_deadband_rad_s: float = spec(0.02, ge=0.0, le=1.0,
+                                            doc="outward speed that counts as moving for the soft-limit fault "
+                                                "(velocity noise of an arm resting on its end stop does not)")
     hard_limit_margin_rad: float = spec(0.02, ge=0.0, le=0.5,
                                         doc="a homed joint reading beyond its mechanical span by more than this is a fault")
     switch_check_margin_rad: float = spec(0.05, ge=0.0, le=1.0,
@@ -256,8 +260,19 @@ class SafetyMachine:
         self.state = target
         return Transition(True, before, target, reason)
 
+    def is_repeat(self, kind: str, joint: int | None) -> bool:
+        """True when a fault of ``kind`` on ``joint`` is already being acted on: latched (FAULT,
+        ESTOP) or being braked for (STOPPING).  A repeat is not a new fault: the soft-limit breach
+        that started a stop is still there in the braking cycles and must not power off at once."""
+        if self.state not in LATCHED and self.state is not State.STOPPING:
+            return False
+        return any(f.kind == kind and f.joint == joint for f in self.faults)
+
     def latch(self, record: FaultRecord) -> Transition:
-        """Record a fault and apply its category's event (ESTOP for the e-stop kinds)."""
+        """Record a fault and apply its category's event (ESTOP for the e-stop kinds).  A repeat
+        (:meth:`is_repeat`) changes nothing and is reported as not accepted."""
+        if self.is_repeat(record.kind, record.joint):
+            return Transition(False, self.state, self.state, f"{record.kind} already latched")
         if not any(f.kind == record.kind and f.joint == record.joint for f in self.faults):
             self.faults.append(record)
         if record.kind in ("estop_input", "operator_estop"):

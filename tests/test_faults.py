@@ -225,3 +225,42 @@ def test_every_fault_kind_has_a_category_and_a_remedy():
     for kind, spec in FAULTS.items():
         assert spec.category in (0, 1), kind
         assert spec.meaning and spec.remedy, kind
+
+
+def _narrow_base_arm(q_max_base: float):
+    import dataclasses
+
+    from controller.arm import ArmConfig
+
+    arm = ArmConfig()
+    q_max = (q_max_base, *arm.limits.q_max_rad[1:])
+    return dataclasses.replace(arm, limits=dataclasses.replace(arm.limits, q_max_rad=q_max))
+
+
+def test_a_soft_limit_breach_brakes_under_power_and_powers_off_only_when_the_profile_ends():
+    rig = DaemonRig(arm=_narrow_base_arm(0.1))
+    try:
+        assert rig.request("start").ok
+        assert rig.request("run", trajectory=short_move(rig, (0.6, 0.0, 0.0)), controller="pd").ok
+        rig.run_until(lambda: rig.state is not State.RUNNING, 400)
+        assert rig.state is State.STOPPING, rig.loop.status().faults
+        assert [(f.kind, f.joint) for f in rig.loop.status().faults] == [("soft_limit", 1)]
+        assert rig.sim.enabled == (True, True, True)
+        assert rig.loop.status().qd[0] > 0.0                  # still moving outward, braking
+        rig.run_until(lambda: rig.state is not State.STOPPING, 300)
+        assert rig.state is State.FAULT
+        assert rig.loop.status().qd[0] == pytest.approx(0.0, abs=0.05)   # braked to rest, then off
+        assert [f.kind for f in rig.loop.status().faults] == ["soft_limit"]
+    finally:
+        rig.close()
+
+
+def test_an_arm_resting_beyond_a_soft_limit_does_not_fault_from_velocity_noise():
+    rig = DaemonRig(arm=_narrow_base_arm(0.1), initial_q=(0.15, 0.4, -0.9), report_velocity=False,
+                    noise_counts=0.3, seed=1)
+    try:
+        assert rig.request("start").ok
+        rig.cycles(200)
+        assert rig.state is State.ENABLED, rig.loop.status().faults
+    finally:
+        rig.close()

@@ -60,3 +60,14 @@ def test_braking_stays_within_the_limits_and_ends_at_rest(v0, frac):
     # constant deceleration: the distance is v^2 / (2 a) per joint
     v = np.clip(v0, -1.0, 1.0)
     assert np.allclose(np.abs(q_end - (0.0, 0.4, -0.9)), v * v / (2 * frac * 3.0), atol=1e-9)
+
+
+def test_velocity_noise_below_the_deadband_is_not_outward_motion():
+    beyond = (0.0, LIM.q_max_rad[1] + 0.05, 0.0)
+    deadband = SafetyConfig().soft_limit_deadband_rad_s
+    homed = (True, True, True)
+    assert CHAIN.apply((0, 0, 0), beyond, (0, 0.9 * deadband, 0), homed).soft_limit_breach is None
+    assert CHAIN.apply((0, 0, 0), beyond, (0, 1.1 * deadband, 0), homed).soft_limit_breach == 2
+    below = (0.0, LIM.q_min_rad[1] - 0.05, 0.0)
+    assert CHAIN.apply((0, 0, 0), below, (0, -0.9 * deadband, 0), homed).soft_limit_breach is None
+    assert CHAIN.apply((0, 0, 0), below, (0, -1.1 * deadband, 0), homed).soft_limit_breach == 2

@@ -125,3 +125,17 @@ def test_random_operator_requests_through_the_loop_never_move_out_of_a_fault(kin
                 assert rig.state is State.DISABLED
     finally:
         rig.close()
+
+
+def test_a_repeat_while_stopping_is_not_a_new_fault_but_a_different_one_escalates():
+    m = SafetyMachine(state=State.RUNNING)
+    m.latch(FaultRecord(0.0, 1, "soft_limit", 1, "joint 1 beyond", 1))
+    assert m.state is State.STOPPING
+    tr = m.latch(FaultRecord(0.01, 2, "soft_limit", 1, "joint 1 still beyond", 1))
+    assert not tr.accepted and m.state is State.STOPPING and len(m.faults) == 1
+    m.latch(FaultRecord(0.02, 3, "soft_limit", 1, "joint 2 beyond", 2))      # another joint
+    assert m.state is State.FAULT
+    m = SafetyMachine(state=State.RUNNING)
+    m.latch(FaultRecord(0.0, 1, "soft_limit", 1, "joint 1 beyond", 1))
+    m.latch(FaultRecord(0.01, 2, "following_error", 1, "joint 3", 3))
+    assert m.state is State.FAULT
