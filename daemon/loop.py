@@ -340,6 +340,7 @@ class ControlLoop:
         self._take_requests(now, replies)
         if self._shutdown.is_set():
             self._shutdown_step(now)
+        self._check_overruns(now, tick)      # before the law: a stop brakes from this cycle on
         out, ref, u_ctrl, u = self._control(now)
         command = self._command(u)
         for p, reply in replies:
@@ -350,7 +351,6 @@ class ControlLoop:
             self._end_session("shutdown")
         exec_s = time.perf_counter() - t_start
         self._timing.add(tick.lateness_s, exec_s, tick.missed, self.h)
-        self._check_overruns(now)
         if self._cycle % 64 == 1:
             self._timing.refresh()
         self._publish(out, now)
@@ -473,11 +473,14 @@ class ControlLoop:
                                 f"[{lo:.4f}, {hi:.4f}] rad", "home_switch", j + 1))
         return out
 
-    def _check_overruns(self, now: float) -> None:
-        n = self._timing.consecutive_bad
+    def _check_overruns(self, now: float, tick: Tick) -> None:
+        # The bad cycles before this one, and this one if its deadline was already missed (its
+        # execution time is not known yet: it counts from the next cycle's check).
+        n = self._timing.consecutive_bad + (1 if tick.missed else 0)
         if n >= self.config.overrun_fault_count and self._machine.state in POWERED:
             self._fault("overruns", f"{n} consecutive cycles missed their deadline or overran "
                                     f"the {self.h * 1e3:g} ms period", now)
+            self._timing.consecutive_bad = 0    # a new count: the stop is not a second fault
 
     def _reset_causes(self) -> tuple[str, ...]:
         """Descriptions of latched causes still present (RESET is refused while any is)."""

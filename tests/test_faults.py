@@ -12,6 +12,7 @@ import pytest
 from support.daemon_rig import DaemonRig, short_move
 
 from daemon.safety import FAULTS, State
+from daemon.telemetry import PHASE_STOPPING
 
 
 @pytest.fixture
@@ -262,5 +263,48 @@ def test_an_arm_resting_beyond_a_soft_limit_does_not_fault_from_velocity_noise()
         assert rig.request("start").ok
         rig.cycles(200)
         assert rig.state is State.ENABLED, rig.loop.status().faults
+    finally:
+        rig.close()
+
+
+def _missing_deadlines(rig: DaemonRig) -> list[bool]:
+    """Make the rig's clock report a missed deadline on every tick while the flag is set."""
+    from daemon.clock import Tick
+
+    flag = [False]
+    wait = rig.clock.wait_next
+
+    def wait_next() -> Tick:
+        tick = wait()
+        return Tick(tick.lateness_s, 1) if flag[0] else tick
+
+    rig.loop.clock.wait_next = wait_next   # type: ignore[method-assign]
+    return flag
+
+
+def test_overruns_brake_in_the_cycle_they_are_detected_and_stay_one_category1_stop():
+    from daemon.loop import LoopConfig
+
+    rig = DaemonRig(loop=LoopConfig(gc_freeze=False, overrun_fault_count=5))
+    try:
+        missing = _missing_deadlines(rig)
+        _running(rig)
+        missing[0] = True
+        first_bad = rig.loop.cycle_count + 1
+        rig.run_until(lambda: rig.state is not State.RUNNING, 10)
+        [f] = rig.loop.status().faults
+        assert f.kind == "overruns" and f.cycle == first_bad + 4       # the 5th late cycle
+        assert rig.state is State.STOPPING
+        # the braking profile began in the detection cycle, before that cycle's law ran
+        assert rig.loop._phase == PHASE_STOPPING and rig.loop._t_profile == f.time_s == rig.clock.now()
+        assert rig.loop._timing.consecutive_bad == 1           # cleared at the fault; this cycle was late
+        assert rig.sim.enabled == (True, True, True)
+        rig.cycles(20)                                         # still late: the same stop, not power-off
+        assert rig.state is State.STOPPING and len(rig.loop.status().faults) == 1
+        rig.run_until(lambda: rig.state is State.FAULT, 300)
+        missing[0] = False
+        assert rig.request("reset").ok and rig.request("start").ok
+        rig.cycles(10)
+        assert rig.state is State.ENABLED and rig.loop.status().faults == ()
     finally:
         rig.close()
