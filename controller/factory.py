@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from controller.base import TrackingController
 from controller.delay_compensation import DelayCompensated
 from controller.dhp import DHPConfig, DHPController
-from controller.hold import HoldController
+from controller.hold import HoldConfig, HoldController
 from controller.mnn import MNNConfig, MNNController
 from controller.pd import PDConfig, PDController
 from controller.plant_model import PlantParams
@@ -25,6 +25,8 @@ class ControllersConfig:
     dhp: DHPConfig = field(default_factory=DHPConfig, metadata={"doc": "DHP tracking controller"})
     pd: PDConfig = field(default_factory=PDConfig, metadata={"doc": "PD-only baseline"})
     mnn: MNNConfig = field(default_factory=MNNConfig, metadata={"doc": "two-layer NN baseline"})
+    hold: HoldConfig = field(default_factory=HoldConfig,
+                             metadata={"doc": "the daemon's hold / brake / homing law (not a tracking controller)"})
 
 
 def make_controller(name: str, config: ControllersConfig, model: PlantParams, seed: int,
@@ -59,8 +61,8 @@ def make_controller(name: str, config: ControllersConfig, model: PlantParams, se
 
 def make_hold_controller(config: ControllersConfig, model: PlantParams, delay_steps: int = 0,
                          differenced_velocity: bool = False) -> TrackingController:
-    """The daemon's holding / braking / homing law (controller/hold.py) with the PD gains."""
-    return _compensated(HoldController(config.pd, model), model, delay_steps, config.pd.gains.lambda_,
+    """The daemon's holding / braking / homing law (controller/hold.py) with its own gains."""
+    return _compensated(HoldController(config.hold, model), model, delay_steps, config.hold.gains.lambda_,
                         differenced_velocity)
 
 

@@ -11,6 +11,7 @@ import pytest
 
 from support.daemon_rig import DaemonRig, short_move
 
+from controller import plant_model
 from daemon.safety import FAULTS, State
 from daemon.telemetry import PHASE_STOPPING
 
@@ -34,14 +35,20 @@ def _latched_kinds(rig: DaemonRig) -> set[str]:
 
 
 def _recover(rig: DaemonRig) -> None:
-    """Reset, start, and check that u does not jump (holding the measured pose)."""
+    """Reset, start: the hold law takes the *measured* pose (no jump to a stale setpoint) and the
+    arm stays there.  (u itself may be large for a cycle or two: an unpowered arm sags, and
+    catching it takes drive; that is not a jump in the setpoint.)"""
     rig.sim.faults.reset()
     reply = rig.request("reset")
     assert reply.ok, reply.message
     assert rig.state is State.DISABLED
     assert rig.request("start").ok
+    q_enable = rig.sim.q_true.copy()
     rig.cycles(1)
-    assert np.all(np.abs(rig.applied()) < 0.2), rig.applied()
+    assert np.abs(rig.loop.status().e).max() < 0.01, rig.loop.status().e  # reference = measured pose
+    rig.cycles(50)
+    assert np.abs(rig.sim.q_true - q_enable).max() < 0.02, rig.sim.q_true - q_enable
+    assert np.abs(rig.applied() - plant_model.gravity(plant_model.nominal_params(), rig.sim.q_true)).max() < 0.05
     assert rig.state is State.ENABLED
 
 
@@ -308,3 +315,79 @@ def test_overruns_brake_in_the_cycle_they_are_detected_and_stay_one_category1_st
         assert rig.state is State.ENABLED and rig.loop.status().faults == ()
     finally:
         rig.close()
+
+
+def _incremental_calibrated_rig(**kw) -> DaemonRig:
+    """Incremental encoders (counters at 0 at power-up), calibrated as homing would leave them."""
+    rig = DaemonRig(absolute=False, **kw)
+    rig.loop._offset = [float(v) for v in rig.sim.q_true]
+    rig.loop._homed = [True, True, True]
+    return rig
+
+
+def _outage(rig: DaemonRig, cycles: int) -> None:
+    rig.sim.faults.drop("all")
+    rig.cycles(cycles)
+    rig.sim.faults.stop_dropping()
+    rig.cycles(1)
+
+
+def test_a_long_read_outage_loses_the_incremental_zero_and_run_needs_homing_again():
+    rig = _incremental_calibrated_rig()
+    try:
+        assert rig.request("start").ok
+        rig.cycles(5)
+        _outage(rig, 200)                                      # 2 s without feedback
+        assert rig.state is State.FAULT and "driver_timeout" in _latched_kinds(rig)
+        assert rig.loop.status().homed == (False, False, False)
+        assert rig.request("reset").ok and rig.request("start").ok
+        reply = rig.request("run", trajectory=short_move(rig), controller="pd")
+        assert reply.code == "refused" and "not homed" in reply.message
+        assert "no feedback for 2" in reply.message
+    finally:
+        rig.close()
+
+
+def test_a_short_read_outage_keeps_the_zero():
+    rig = _incremental_calibrated_rig()
+    try:
+        assert rig.request("start").ok
+        _outage(rig, 2)
+        assert rig.state is State.FAULT and rig.loop.status().homed == (True, True, True)
+    finally:
+        rig.close()
+
+
+def test_a_device_that_restarted_with_its_counters_at_zero_is_not_trusted():
+    rig = _incremental_calibrated_rig()
+    try:
+        assert rig.request("start").ok
+        rig.cycles(5)
+        sim = rig.sim
+        with sim._lock:                        # a reboot: the device clock and counters start again
+            sim._t -= 1.0
+            sim._offset = list(sim._raw_counts())
+        rig.driver._t_open += 1.0
+        rig.cycles(2)
+        assert rig.loop.status().homed == (False, False, False)
+        assert "restarted" in rig.request("run", trajectory=short_move(rig), controller="pd").message
+    finally:
+        rig.close()
+
+
+def test_after_an_outage_the_jump_check_allows_only_a_few_periods_of_motion(rig):
+    _running(rig)
+    rig.sim.faults.drop("all")
+    rig.cycles(200)
+    rig.sim.faults.jump(1, 4000)               # about 0.5 rad of counts lost while nobody looked
+    rig.sim.faults.stop_dropping()
+    rig.cycles(1)
+    assert "encoder_jump" in _latched_kinds(rig)
+
+
+def test_reset_keeps_the_jump_check(rig):
+    assert rig.request("estop").ok
+    assert rig.request("reset").ok
+    rig.sim.faults.jump(2, 2000)
+    rig.cycles(1)
+    assert _latched_kinds(rig) == {"encoder_jump"}

@@ -53,13 +53,21 @@ def test_hold_law_parts_add_up_and_gravity_is_in_u_d():
 
 
 @pytest.mark.parametrize("differenced", [False, True])
-def test_one_sample_delay_destabilises_pd_and_the_prediction_cures_it(differenced):
+def test_one_sample_delay_destabilises_the_article_gains_and_the_prediction_cures_it(differenced):
     cfg = ControllersConfig()
-    _, u_plain = hold_loop(make_hold_controller(cfg, TRUTH), delay=1, differenced=differenced)
-    _, u_comp = hold_loop(make_hold_controller(cfg, TRUTH, delay_steps=1, differenced_velocity=differenced),
-                          delay=1, differenced=differenced)
+    article = HoldController(cfg.pd, TRUTH)            # the hold law with the article's K_D = 1.2
+    _, u_plain = hold_loop(article, delay=1, differenced=differenced)
+    compensated = DelayCompensated(HoldController(cfg.pd, TRUTH), TRUTH, 1, cfg.pd.gains.lambda_, differenced)
+    _, u_comp = hold_loop(compensated, delay=1, differenced=differenced)
     assert u_plain.std(axis=0).max() > 0.2     # K_D = 1.2 with z^-1: a growing or limit-cycle oscillation
     assert u_comp.std(axis=0).max() < 0.02     # predicted state: quiet hold
+
+
+def test_the_hold_gains_tolerate_a_period_of_delay_without_prediction():
+    # A late cycle on a loaded PC is an unplanned delay that no prediction knows about.
+    q, u = hold_loop(make_hold_controller(ControllersConfig(), TRUTH), delay=1, differenced=True)
+    assert u.std(axis=0).max() < 0.02
+    assert np.abs(q - Q_S).max() < 0.005
 
 
 def test_reported_errors_are_measured_not_predicted():

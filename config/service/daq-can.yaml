@@ -12,6 +12,7 @@ controllers:
   pd: ../controllers/pd.yaml
   dhp: ../controllers/dhp.yaml
   mnn: ../controllers/mnn.yaml
+  hold: ../controllers/hold.yaml
 loop:
   period_s: 0.01
 safety: {}

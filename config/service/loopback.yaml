@@ -17,6 +17,7 @@ controllers:
   pd: ../controllers/pd.yaml
   dhp: ../controllers/dhp.yaml
   mnn: ../controllers/mnn.yaml
+  hold: ../controllers/hold.yaml
 loop:
   period_s: 0.01               # the article's h = 0.01 s
 safety: {}
