@@ -57,6 +57,14 @@ _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 _NAN3: Vec3 = (math.nan, math.nan, math.nan)
 _ZERO9 = (0.0,) * 9     # e, e2, s of a cycle without a law
 _ZERO18 = (0.0,) * 18   # U_A .. critic_error of a cycle without a law
+#: The encoder-jump check allows the motion of at most this many periods, however long since the
+#: last good read (after a 2 s outage 5 v_max dt let a wrong zero of 10 rad through).
+JUMP_CHECK_MAX_PERIODS = 3
+#: Failed reads for longer than this many periods lose an incremental encoder's zero (the device
+#: may have rebooted with its counters at 0, or the arm moved unobserved).
+OUTAGE_UNHOMES_PERIODS = 5
+#: The serial box's clock wraps at 2^32 us; a step back by that much is a wrap, not a reboot.
+DEVICE_CLOCK_WRAP_S = 2 ** 32 * 1e-6
 
 
 def _floats3(v: Any) -> Vec3:
@@ -180,6 +188,8 @@ class ControlLoop:
         self._qd = np.zeros(3)
         self._fb: Feedback | None = None
         self._read_error: str | None = None
+        self._failed_reads = 0
+        self._unhomed_why = ["", "", ""]    # why a joint lost its zero (the refusal of run says so)
         self._prev_q_raw: list[float] | None = None
         self._prev_counts: tuple[int, int, int] | None = None
         self._prev_time: float | None = None
@@ -367,13 +377,18 @@ class ControlLoop:
             fb = self.driver.read()
         except TimeoutError as exc:
             self._fb, self._read_error = None, f"driver timeout: {exc}"
+            self._failed_reads += 1
             self._fault("driver_timeout", str(exc) or "no reply", now)
             return
         except (OSError, ValueError) as exc:
             self._fb, self._read_error = None, f"driver link: {exc}"
+            self._failed_reads += 1
             self._fault("driver_io", f"{type(exc).__name__}: {exc}", now)
             return
         self._fb, self._read_error = fb, None
+        if not fb.referenced:
+            self._check_zero_kept(fb, now)
+        self._failed_reads = 0
         # Floats, not a numpy 3-vector: each of the checks below looks at single joints.
         r1, r2, r3 = fb.q_rad
         q_raw = [float(r1), float(r2), float(r3)]
@@ -390,7 +405,7 @@ class ControlLoop:
             ddev = fb.device_time_s - self._prev_dev_time
             if 0.0 < ddev < 10.0 * self.h:
                 dt = ddev
-        self._jump_check(q_raw, max(dt, self.h), now)
+        self._jump_check(q_raw, min(max(dt, self.h), JUMP_CHECK_MAX_PERIODS * self.h), now)
         self._freeze_check(fb, now)
         self._prev_q_raw, self._prev_counts = q_raw, fb.counts
         self._prev_time, self._prev_dev_time = now, fb.device_time_s
@@ -401,6 +416,28 @@ class ControlLoop:
         if not (math.isfinite(qd[0]) and math.isfinite(qd[1]) and math.isfinite(qd[2])):
             self._fault("nonfinite_feedback", "velocity not finite", now)
             self._qd = np.zeros(3)
+
+    def _check_zero_kept(self, fb: Feedback, now: float) -> None:
+        """Un-home the incremental joints when their zero may be gone: after a read outage longer
+        than a few periods, or when the device clock went backwards (the device rebooted)."""
+        if self._prev_time is None:
+            return
+        why = ""
+        gap = now - self._prev_time
+        if self._failed_reads and gap > OUTAGE_UNHOMES_PERIODS * self.h:
+            why = f"no feedback for {gap:.3g} s"
+        elif self._prev_dev_time is not None and fb.device_time_s < self._prev_dev_time:
+            back = self._prev_dev_time - fb.device_time_s
+            if abs(back - DEVICE_CLOCK_WRAP_S + gap) > OUTAGE_UNHOMES_PERIODS * self.h:
+                why = f"the device clock went back {back:.3g} s (the device restarted)"
+        if why:
+            self._unhome(range(3), f"encoder zero lost: {why}")
+
+    def _unhome(self, joints: Any, why: str) -> None:
+        for j in joints:
+            if self._homed[j]:
+                self._homed[j] = False
+                self._unhomed_why[j] = why
 
     def _jump_check(self, q_raw: list[float], dt: float, now: float) -> None:
         if self._prev_q_raw is None:
@@ -506,8 +543,7 @@ class ControlLoop:
         if kind in ("encoder_jump", "encoder_freeze", "home_switch", "hard_limit", "driver_io") and not (
                 self._fb is not None and self._fb.referenced):
             # The encoder's zero can no longer be trusted.
-            for j in ([joint - 1] if joint else range(3)):
-                self._homed[j] = False
+            self._unhome([joint - 1] if joint else range(3), f"encoder zero lost: {kind.replace('_', ' ')}")
         if tr.after is State.STOPPING and before is not State.STOPPING:
             self._enter_stopping(now)
         elif tr.after in LATCHED and before not in LATCHED:
@@ -587,7 +623,11 @@ class ControlLoop:
         before = m.state
         tr = m.handle(event, homed=tuple(self._homed), reason="operator_stop")
         if not tr.accepted:
-            return OperatorReply.refused(tr.message, state=before.name)
+            message = tr.message
+            if event is Event.RUN and before is State.ENABLED:
+                whys = sorted({w for w, h in zip(self._unhomed_why, self._homed) if w and not h})
+                message += "".join(f" ({w})" for w in whys)
+            return OperatorReply.refused(message, state=before.name)
         if kind == "start":
             self._velocity.reset()
             self._enter_enabled(now)
@@ -619,7 +659,6 @@ class ControlLoop:
         if not tr.accepted:
             return OperatorReply.refused(tr.message + "; then reset again", state=tr.before.name)
         self._velocity.reset()
-        self._prev_q_raw = None
         self._freeze_cycles = [0, 0, 0]
         self._phase = PHASE_HOLD
         return OperatorReply.success(f"{tr.before.name} -> DISABLED; run scorbotctl start to power on",
@@ -697,6 +736,7 @@ class ControlLoop:
             self._offset[j] = float(step.offset_rad)
             self._q[j] = step.offset_rad         # what the zeroed encoder reads from now on
             self._homed[j] = True
+            self._unhomed_why[j] = ""
             if self._prev_q_raw is not None:
                 self._prev_q_raw[j] = math.nan   # no jump check across the re-zeroing
             self._velocity.reset([j])
