@@ -2,7 +2,6 @@
 virtual bus, on a channel of its own (buses on one channel share traffic)."""
 from __future__ import annotations
 
-import time
 import uuid
 from collections.abc import Mapping
 from pathlib import Path
@@ -13,7 +12,8 @@ import pytest
 from controller.arm import ArmConfig
 from drivers.daq_can import DaqCanDriver
 from drivers.emulators.can_daq import EmulatorHandle, start_emulator_thread
-from drivers.sim_arm import SimArm, SimArmOptions
+from drivers.sim_arm import SimArmOptions
+from support.rigs import EmulatorRig
 
 
 def unique_channel(request: pytest.FixtureRequest | None = None) -> str:
@@ -22,7 +22,7 @@ def unique_channel(request: pytest.FixtureRequest | None = None) -> str:
     return f"{name}-{uuid.uuid4().hex[:10]}"
 
 
-class CanRig:
+class CanRig(EmulatorRig):
     """An emulator thread plus an open :class:`DaqCanDriver` on the same virtual channel.
 
     Args:
@@ -43,21 +43,6 @@ class CanRig:
         except BaseException:
             self.emulator.stop()
             raise
-
-    @property
-    def sim(self) -> SimArm:
-        return self.emulator.sim
-
-    def advance(self, seconds: float) -> None:
-        """Wait real time: the emulator thread runs the arm on the monotonic clock."""
-        time.sleep(seconds)
-
-    def close(self) -> None:
-        """Close the driver, then stop the emulator (joins its thread, frees the bus).  Idempotent."""
-        try:
-            self.driver.close()
-        finally:
-            self.emulator.stop()
 
 
 #: Driver options that tolerate a loaded test machine (the virtual bus round trip has a p99 of

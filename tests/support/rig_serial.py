@@ -2,7 +2,6 @@
 (the emulator serves the pty master in a thread; the driver opens the slave with pyserial)."""
 from __future__ import annotations
 
-import time
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -12,7 +11,8 @@ import pytest
 from controller.arm import ArmConfig
 from drivers.emulators.serial_box import EmulatorHandle, start_emulator_thread
 from drivers.serial_box import ScorbotSerialDriver
-from drivers.sim_arm import SimArm, SimArmOptions
+from drivers.sim_arm import SimArmOptions
+from support.rigs import EmulatorRig
 
 #: Driver options that tolerate a loaded, shared test machine: a 50 ms reply deadline instead of
 #: 3 ms (a stalled emulator thread is not a lost reply), a 200 ms box watchdog instead of 50 ms
@@ -21,7 +21,7 @@ from drivers.sim_arm import SimArm, SimArmOptions
 TOLERANT_OPTIONS: dict[str, Any] = {"reply_timeout_s": 0.05, "watchdog_ms": 200, "duty_limit_permille": 1000}
 
 
-class SerialRig:
+class SerialRig(EmulatorRig):
     """An emulator thread on a fresh pty plus an open :class:`ScorbotSerialDriver` on it.
 
     Args:
@@ -44,21 +44,6 @@ class SerialRig:
         except BaseException:
             self.emulator.stop()
             raise
-
-    @property
-    def sim(self) -> SimArm:
-        return self.emulator.sim
-
-    def advance(self, seconds: float) -> None:
-        """Wait real time: the emulator thread runs the arm on the monotonic clock."""
-        time.sleep(seconds)
-
-    def close(self) -> None:
-        """Close the driver, then stop the emulator (joins its thread, closes the pty).  Idempotent."""
-        try:
-            self.driver.close()
-        finally:
-            self.emulator.stop()
 
 
 def make_rig(arm: ArmConfig, tmp_path: Path, request: pytest.FixtureRequest) -> SerialRig:

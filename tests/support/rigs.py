@@ -14,6 +14,7 @@ so the suite runs every driver that exists.
 from __future__ import annotations
 
 import importlib
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Protocol
@@ -39,6 +40,30 @@ class Rig(Protocol):
 
 
 RigFactory = Callable[[ArmConfig, Path, pytest.FixtureRequest], Rig]
+
+
+class EmulatorRig:
+    """The part the emulator rigs share: a driver talking to an emulator thread that runs the
+    simulated arm on the monotonic clock.  Subclasses set ``emulator`` (a handle with ``.sim``
+    and an idempotent ``.stop()``) and ``driver``."""
+
+    emulator: Any
+    driver: Driver
+
+    @property
+    def sim(self) -> SimArm:
+        return self.emulator.sim
+
+    def advance(self, seconds: float) -> None:
+        """Wait real time: the emulator thread runs the arm on the monotonic clock."""
+        time.sleep(seconds)
+
+    def close(self) -> None:
+        """Close the driver, then stop the emulator (joins its thread, frees the pty or bus).  Idempotent."""
+        try:
+            self.driver.close()
+        finally:
+            self.emulator.stop()
 
 #: Driver registry name -> module holding ``make_rig``.
 RIGS: dict[str, str] = {
