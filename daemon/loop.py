@@ -253,14 +253,7 @@ class ControlLoop:
         self._end_session("shutdown")
         self._finish_ending()
         self.driver.close()
-        while True:   # nobody will take these any more: answer them, drop their run directories
-            try:
-                p = self._requests.get_nowait()
-            except queue.Empty:
-                break
-            if p.session is not None:
-                self._writer.discard(p.session)
-            self._resolve(p, OperatorReply.refused("the daemon is shutting down"))
+        self._answer_queued(OperatorReply.refused("the daemon is shutting down"))  # nobody will take them
         self._writer.stop()
         self._release_gc()
         self._opened = False
@@ -331,7 +324,8 @@ class ControlLoop:
     # ------------------------------------------------------------------ the cycle
     def run_cycle(self) -> None:
         """One cycle.  Never raises for device, controller or request trouble: those become
-        faults or replies."""
+        faults or replies.  Anything unexpected (a bug) latches the category-0 fault "internal"
+        and writes the safe command: the cycle never dies with the power on."""
         if not self._opened:
             raise RuntimeError("ControlLoop.open() must be called before run_cycle()")
         if self._finished:
@@ -341,7 +335,25 @@ class ControlLoop:
         now = self.clock.now()
         self._cycle += 1
         replies: list[tuple[_Pending, OperatorReply]] = []
+        try:
+            self._cycle_body(tick, t_start, now, replies)
+        except Exception as exc:  # noqa: BLE001 - the last line of defence: power off, keep cycling
+            self._internal_fault(exc, now, replies)
 
+    def _internal_fault(self, exc: Exception, now: float, replies: list[tuple[_Pending, OperatorReply]]) -> None:
+        """Zero the outputs first, then latch "internal", answer this cycle's requests, publish."""
+        self._write_safe()
+        cause = f"internal: {type(exc).__name__}: {exc}"
+        try:
+            self._fault("internal", cause, now)
+            self._publish(None, now)
+        finally:
+            failed = OperatorReply.internal(f"the control cycle failed ({cause}); outputs are off")
+            for p, _ in replies:
+                self._resolve(p, failed)
+            self._answer_queued(failed)      # the next cycle may fail the same way: nobody waits for it
+
+    def _cycle_body(self, tick: Tick, t_start: float, now: float, replies: list[tuple[_Pending, OperatorReply]]) -> None:
         self._read(now)
         self._checks(now)
         if self._pending_reset is not None:
@@ -572,6 +584,17 @@ class ControlLoop:
             self._enter_stopping(now)
 
     # ------------------------------------------------------------------ requests
+    def _answer_queued(self, reply: OperatorReply) -> None:
+        """Answer every queued request with ``reply`` without acting on it; their run directories go."""
+        while True:
+            try:
+                p = self._requests.get_nowait()
+            except queue.Empty:
+                return
+            if p.session is not None:
+                self._writer.discard(p.session)
+            self._resolve(p, reply)
+
     def _take_requests(self, now: float, replies: list[tuple[_Pending, OperatorReply]]) -> None:
         if self._requests.empty():   # the usual cycle; a request queued just now is taken next cycle
             return
@@ -692,6 +715,12 @@ class ControlLoop:
             except ControllerError as exc:
                 self._fault("controller_diverged", str(exc), now)
                 continue
+            except (OSError, TimeoutError) as exc:    # a driver call in the law (zeroing, payload)
+                self._driver_fault(exc, "in the law", now)
+                continue
+            except Exception as exc:  # noqa: BLE001 - a controller bug: power off, not a dead cycle
+                self._fault("internal", f"internal: {state.name} law: {type(exc).__name__}: {exc}", now)
+                continue
             if self._machine.state is not state:
                 continue
             if self._following_error(ref, out, now):
@@ -805,12 +834,16 @@ class ControlLoop:
         self._u_written = _floats3(command.u) if command.enable else _ZERO3
         try:
             self.driver.write(command)
-        except TimeoutError as exc:
-            self._fault("driver_timeout", f"write: {exc}", now)
+        except (OSError, TimeoutError, ValueError) as exc:
+            self._driver_fault(exc, "write", now)
             self._write_safe()
-        except (OSError, ValueError) as exc:
-            self._fault("driver_io", f"write: {type(exc).__name__}: {exc}", now)
-            self._write_safe()
+
+    def _driver_fault(self, exc: BaseException, where: str, now: float) -> None:
+        """A failed driver call: driver_timeout for TimeoutError, driver_io otherwise (category 0)."""
+        if isinstance(exc, TimeoutError):
+            self._fault("driver_timeout", f"{where}: {exc}", now)
+        else:
+            self._fault("driver_io", f"{where}: {type(exc).__name__}: {exc}", now)
 
     def _write_safe(self) -> None:
         self._u_written = _ZERO3

@@ -145,6 +145,8 @@ FAULTS: dict[str, FaultSpec] = {
     "operator_estop": FaultSpec(0, "an operator asked for an emergency stop", "reset when safe"),
     "nonfinite_feedback": FaultSpec(0, "the device reported a non-finite angle", "check the driver, then reset"),
     "nonfinite_output": FaultSpec(0, "the drive command was not finite", "report a bug; reset"),
+    "internal": FaultSpec(0, "an unexpected error in the control cycle or a controller (a bug)",
+                          "report it with the daemon's log; reset"),
     "following_error": FaultSpec(1, "a joint left its following-error band", "check the load and the gains, then reset"),
     "soft_limit": FaultSpec(1, "a joint passed its soft position limit moving outward", "reset, start, and run inward"),
     "controller_diverged": FaultSpec(1, "the tracking controller diverged", "reset; check the controller settings"),

@@ -139,9 +139,9 @@ class Service:
             log.exception("loop_failed", error=f"{type(exc).__name__}: {exc}")
             code = EXIT_RUNTIME
         finally:
+            loop.close()          # outputs off first: closing the server and the monitor takes time
             server.close()
             monitor.stop()
-            loop.close()
             self.notifier.close()
         final = loop.status()
         log.info("stopped", exit_code=code, cycles=loop.cycle_count, state=final.state, u=list(final.u))

@@ -391,3 +391,49 @@ def test_reset_keeps_the_jump_check(rig):
     rig.sim.faults.jump(2, 2000)
     rig.cycles(1)
     assert _latched_kinds(rig) == {"encoder_jump"}
+
+
+@pytest.mark.parametrize("error, kind", [(OSError("link gone"), "driver_io"), (TimeoutError("no reply"), "driver_timeout")])
+def test_a_failed_zeroing_during_homing_is_a_category0_fault_not_an_escaping_exception(error, kind):
+    rig = DaemonRig(absolute=False, initial_q=(-0.3, 0.2, -0.6))
+    try:
+        def zero_encoders(joints):
+            raise error
+
+        rig.driver.zero_encoders = zero_encoders
+        assert rig.request("start").ok and rig.request("home").ok
+        rig.run_until(lambda: rig.state is not State.HOMING, 3000)
+        _category0_same_cycle(rig, kind)
+        assert "in the law" in rig.loop.status().faults[0].cause
+        assert rig.loop.status().homed == (False, False, False)
+    finally:
+        rig.close()
+
+
+def test_an_unexpected_controller_exception_is_a_category0_internal_fault(rig):
+    class Broken(_NaNController):
+        def step(self, q, qd, ref, h):
+            raise IndexError("a bug")
+
+    _running(rig)
+    rig.loop._tracker = Broken(rig.loop._tracker)
+    rig.cycles(1)
+    _category0_same_cycle(rig, "internal")
+    assert "IndexError: a bug" in rig.loop.status().faults[0].cause
+    _recover(rig)
+
+
+def test_an_exception_anywhere_in_the_cycle_powers_off_and_answers_the_cycles_requests(rig):
+    _running(rig)
+
+    def broken(fb):
+        raise KeyError("bug")
+
+    rig.loop._position_checks = broken
+    fut = rig.loop.submit(__import__("daemon.operator").operator.OperatorRequest("stop", source="test"))
+    rig.cycles(1)                                    # must not raise
+    _category0_same_cycle(rig, "internal")
+    assert fut.result(timeout=0).code == "internal"
+    assert rig.loop.status().state == "FAULT"
+    rig.cycles(3)                                    # the loop goes on cycling, outputs off
+    assert rig.sim.enabled == (False, False, False)
