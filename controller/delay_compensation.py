@@ -76,6 +76,27 @@ class DelayCompensated(TrackingController):
         self._history.extend([np.zeros(3)] * (self.delay_steps + 1))
         self._q_prev = None
 
+    def adopt_history(self, other: DelayCompensated) -> None:
+        """Take over the commands in flight and the last position of ``other``, the law that
+        drove the arm until now (the daemon's hold law when a trajectory's tracking begins):
+        they, not zeros, act during the next periods.
+
+        Raises:
+            ValueError: ``other`` compensates a different delay.
+        """
+        if other.delay_steps != self.delay_steps:
+            raise ValueError(f"cannot adopt the history of a {other.delay_steps}-step delay "
+                             f"into a {self.delay_steps}-step one")
+        self._history.extend([u.copy() for u in other._history])
+        self._q_prev = None if other._q_prev is None else other._q_prev.copy()
+
+    def shift_frame(self, joint: int, shift_rad: float) -> None:
+        """The position frame of ``joint`` (0-based) moved by ``shift_rad`` [rad] (the encoder was
+        re-zeroed): the remembered position moves with it.  The commands in flight are not
+        forgotten, as a reset would: they still act on the arm."""
+        if self._q_prev is not None:
+            self._q_prev[joint] += shift_rad
+
     def predict(self, q: np.ndarray, qd: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
         """The state d periods ahead under the commands in flight (see the module docstring)."""
         q_now = np.asarray(q, dtype=float)

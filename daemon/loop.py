@@ -37,6 +37,7 @@ from config.schema import spec, to_plain
 from controller import plant_model
 from controller.arm import ArmConfig
 from controller.base import ControlOutput, ControllerError, Reference, TrackingController
+from controller.delay_compensation import DelayCompensated
 from controller.factory import ControllersConfig, make_controller, make_hold_controller
 from controller.trajectory import Trajectory, point_to_point
 from daemon.clock import Clock, Tick
@@ -190,6 +191,9 @@ class ControlLoop:
         self._read_error: str | None = None
         self._failed_reads = 0
         self._unhomed_why = ["", "", ""]    # why a joint lost its zero (the refusal of run says so)
+        # Un-homed by hard_limit or home_switch: the offset is still the last calibration, and reset
+        # judges those causes on it (docs/safety.md) although RUNNING needs a new homing.
+        self._calibration_kept = [False, False, False]
         self._prev_q_raw: list[float] | None = None
         self._prev_counts: tuple[int, int, int] | None = None
         self._prev_time: float | None = None
@@ -412,6 +416,7 @@ class ControlLoop:
         if fb.referenced and not all(self._homed):
             self._homed = [True, True, True]
             self._offset = [0.0, 0.0, 0.0]
+            self._holder.reset()                 # a new position frame: forget the old one's positions
         dt = now - self._prev_time if self._prev_time is not None else self.h
         if self._prev_dev_time is not None:
             ddev = fb.device_time_s - self._prev_dev_time
@@ -445,11 +450,14 @@ class ControlLoop:
         if why:
             self._unhome(range(3), f"encoder zero lost: {why}")
 
-    def _unhome(self, joints: Any, why: str) -> None:
+    def _unhome(self, joints: Any, why: str, keep_calibration: bool = False) -> None:
         for j in joints:
             if self._homed[j]:
                 self._homed[j] = False
                 self._unhomed_why[j] = why
+                self._calibration_kept[j] = keep_calibration
+            elif not keep_calibration:
+                self._calibration_kept[j] = False
 
     def _jump_check(self, q_raw: list[float], dt: float, now: float) -> None:
         if self._prev_q_raw is None:
@@ -503,12 +511,13 @@ class ControlLoop:
         for msg, kind, j in self._position_checks(fb):
             self._fault(kind, msg, now, joint=j)
 
-    def _position_checks(self, fb: Feedback) -> list[tuple[str, str, int]]:
-        """Switch and hard-limit consistency of homed joints."""
+    def _position_checks(self, fb: Feedback, for_reset: bool = False) -> list[tuple[str, str, int]]:
+        """Switch and hard-limit consistency of homed joints (for a reset also of the joints
+        these very checks un-homed, on their last calibration)."""
         out = []
         h, lim, sf = self.arm.homing, self.arm.limits, self.safety
         for j in range(3):
-            if not self._homed[j]:
+            if not (self._homed[j] or (for_reset and self._calibration_kept[j])):
                 continue
             q = self._q[j]
             if q < lim.hard_min_rad[j] - sf.hard_limit_margin_rad or q > lim.hard_max_rad[j] + sf.hard_limit_margin_rad:
@@ -541,7 +550,7 @@ class ControlLoop:
             causes.append("the EMERGENCY button is still pressed: release it")
         if fb.faults:
             causes.append("the device still latches " + ", ".join(sorted(fb.faults)))
-        causes.extend(msg for msg, _, _ in self._position_checks(fb))
+        causes.extend(msg for msg, _, _ in self._position_checks(fb, for_reset=True))
         return tuple(causes)
 
     # ------------------------------------------------------------------ faults and transitions
@@ -555,7 +564,8 @@ class ControlLoop:
         if kind in ("encoder_jump", "encoder_freeze", "home_switch", "hard_limit", "driver_io") and not (
                 self._fb is not None and self._fb.referenced):
             # The encoder's zero can no longer be trusted.
-            self._unhome([joint - 1] if joint else range(3), f"encoder zero lost: {kind.replace('_', ' ')}")
+            self._unhome([joint - 1] if joint else range(3), f"encoder zero lost: {kind.replace('_', ' ')}",
+                         keep_calibration=kind in ("home_switch", "hard_limit"))
         if tr.after is State.STOPPING and before is not State.STOPPING:
             self._enter_stopping(now)
         elif tr.after in LATCHED and before not in LATCHED:
@@ -653,6 +663,7 @@ class ControlLoop:
             return OperatorReply.refused(message, state=before.name)
         if kind == "start":
             self._velocity.reset()
+            self._holder.reset()     # no commands in flight from before the power-on, no old position
             self._enter_enabled(now)
             self._cycle_since_enable = 0
         elif kind == "stop":
@@ -660,6 +671,10 @@ class ControlLoop:
                 self._end_reason = "operator_stop"
                 self._enter_stopping(now)
         elif kind == "home":
+            if not (self._fb is not None and self._fb.referenced):
+                # The joints to home lose their old zero now: its switch and limit checks would
+                # fault on a zero that drifted, mid-homing.
+                self._unhome([j - 1 for j in self.arm.homing.order], "homing did not finish")
             self._homing = HomingSequence(self.arm, self.safety, self._q, now)
             self._phase = PHASE_HOMING
             self._start_session(p.session, "homing", "hold")
@@ -762,10 +777,13 @@ class ControlLoop:
         if step.zero_joint is not None:
             j = step.zero_joint - 1
             self.driver.zero_encoders([step.zero_joint])
+            if isinstance(self._holder, DelayCompensated):   # its last position, in the new frame
+                self._holder.shift_frame(j, float(step.offset_rad) - float(self._q[j]))
             self._offset[j] = float(step.offset_rad)
             self._q[j] = step.offset_rad         # what the zeroed encoder reads from now on
             self._homed[j] = True
             self._unhomed_why[j] = ""
+            self._calibration_kept[j] = False
             if self._prev_q_raw is not None:
                 self._prev_q_raw[j] = math.nan   # no jump check across the re-zeroing
             self._velocity.reset([j])
@@ -787,6 +805,8 @@ class ControlLoop:
                 if float(np.max(np.abs(self._q - traj.start_q))) <= self.safety.approach_tolerance_rad:
                     self._phase = PHASE_TRAJECTORY
                     self._t_traj0 = now
+                    if isinstance(tracker, DelayCompensated) and isinstance(self._holder, DelayCompensated):
+                        tracker.adopt_history(self._holder)   # the hold law's commands are in flight
                 elif now - self._approach_end > self.safety.stale_trajectory_timeout_s:
                     self._stop("stale_trajectory", now)
                     raise _StateChanged()

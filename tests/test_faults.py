@@ -319,9 +319,10 @@ def test_overruns_brake_in_the_cycle_they_are_detected_and_stay_one_category1_st
 
 def _incremental_calibrated_rig(**kw) -> DaemonRig:
     """Incremental encoders (counters at 0 at power-up), calibrated as homing would leave them."""
+    from test_homing import _calibrated_by_hand
+
     rig = DaemonRig(absolute=False, **kw)
-    rig.loop._offset = [float(v) for v in rig.sim.q_true]
-    rig.loop._homed = [True, True, True]
+    _calibrated_by_hand(rig)
     return rig
 
 

@@ -104,3 +104,21 @@ def test_shifted_reference_is_exact_for_constant_acceleration():
 def test_negative_delay_is_refused():
     with pytest.raises(ValueError, match="delay_steps"):
         make_controller("pd", ControllersConfig(), TRUTH, seed=0, delay_steps=-1)
+
+
+def test_adopt_history_takes_the_commands_in_flight_and_shift_frame_moves_the_last_position():
+    cfg = ControllersConfig()
+    hold = make_hold_controller(cfg, TRUTH, delay_steps=1, differenced_velocity=True)
+    tracker = make_controller("pd", cfg, TRUTH, seed=0, delay_steps=1, differenced_velocity=True)
+    for k in range(3):
+        hold.step(Q_S + 0.001 * k, np.zeros(3), Reference.hold(Q_S), H)
+    tracker.adopt_history(hold)
+    assert [u.tolist() for u in tracker._history] == [u.tolist() for u in hold._history]
+    assert np.array_equal(tracker._q_prev, hold._q_prev)
+    q_prev = hold._q_prev.copy()
+    history = [u.copy() for u in hold._history]
+    hold.shift_frame(1, 0.25)
+    assert hold._q_prev[1] == q_prev[1] + 0.25 and hold._q_prev[0] == q_prev[0]
+    assert all(np.array_equal(a, b) for a, b in zip(hold._history, history))
+    with pytest.raises(ValueError, match="delay"):
+        make_controller("pd", cfg, TRUTH, seed=0, delay_steps=2).adopt_history(hold)

@@ -69,3 +69,56 @@ def test_a_switch_closed_at_the_start_is_left_first():
         rig.run_until(lambda: rig.state is State.ENABLED, 300)
     finally:
         rig.close()
+
+
+def _calibrated_by_hand(rig: DaemonRig, drift_rad: tuple = (0.0, 0.0, 0.0)) -> None:
+    """Calibrate the incremental rig as a homing would, with a zero that drifted by ``drift_rad``."""
+    rig.loop._offset = [float(q) + d for q, d in zip(rig.sim.q_true, drift_rad)]
+    rig.loop._homed = [True, True, True]
+
+
+def test_re_homing_a_joint_whose_zero_drifted_does_not_fault_on_the_old_zero():
+    rig = _homed_rig()
+    try:
+        _calibrated_by_hand(rig, (0.0, 0.2, 0.0))       # the shoulder's switch reads 0.2 rad off
+        assert rig.request("start").ok and rig.request("home").ok
+        assert rig.loop.status().homed == (False, False, False)
+        rig.run_until(lambda: rig.state is not State.HOMING, 6000)
+        assert rig.state is State.ENABLED, rig.loop.status().faults
+        assert np.allclose(rig.loop.status().q, rig.sim.q_true, atol=2e-3)
+    finally:
+        rig.close()
+
+
+def test_reset_after_a_home_switch_fault_waits_for_a_consistent_switch():
+    rig = _homed_rig()
+    try:
+        _calibrated_by_hand(rig)
+        assert rig.request("start").ok
+        rig.sim.faults.force_switch(3, True)
+        rig.cycles(1)
+        assert rig.state is State.FAULT and rig.loop.status().homed[2] is False
+        reply = rig.request("reset")
+        assert not reply.ok and "joint 3 home switch" in reply.message
+        rig.sim.faults.force_switch(3, None)
+        assert rig.request("reset").ok
+        assert rig.request("start").ok
+        assert "not homed" in rig.request("run", trajectory=short_move(rig), controller="pd").message
+    finally:
+        rig.close()
+
+
+def test_reset_after_a_hard_limit_fault_waits_until_the_joint_is_back_in_its_span():
+    rig = _homed_rig()
+    try:
+        _calibrated_by_hand(rig, (3.5, 0.0, 0.0))      # reads 3.5 rad beyond where the base is
+        rig.cycles(1)
+        assert rig.state is State.FAULT and rig.loop.status().faults[0].kind == "hard_limit"
+        assert rig.loop.status().homed[0] is False
+        reply = rig.request("reset")
+        assert not reply.ok and "beyond its span" in reply.message
+        with rig.sim._lock:                            # moved inside its span by hand (power is off)
+            rig.sim._q[0] -= 2.0
+        assert rig.request("reset").ok
+    finally:
+        rig.close()

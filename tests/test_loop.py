@@ -217,3 +217,35 @@ def test_the_service_zeroes_the_outputs_before_closing_the_server_when_the_loop_
     svc = Service(SimpleNamespace(service=SimpleNamespace(status_summary_interval_s=60.0)))
     assert svc._serve(_RecordingLoop(calls), server) == EXIT_RUNTIME
     assert calls == ["loop.close", "server.close"]
+
+
+def _delayed_rig() -> DaemonRig:
+    return DaemonRig(loop=LoopConfig(gc_freeze=False, controller_delay_cycles=1), report_velocity=False)
+
+
+def test_start_gives_the_hold_law_no_commands_from_before_the_power_on():
+    rig = _delayed_rig()
+    try:
+        assert rig.request("start").ok
+        rig.cycles(50)
+        assert rig.request("estop").ok
+        assert rig.request("reset").ok
+        assert rig.request("start").ok             # the start cycle stepped the hold law once
+        history = list(rig.loop._holder._history)
+        assert all(np.all(u == 0.0) for u in history[:-1]) and np.any(history[-1] != 0.0)
+    finally:
+        rig.close()
+
+
+def test_tracking_begins_with_the_hold_laws_commands_in_flight():
+    rig = _delayed_rig()
+    try:
+        assert rig.request("start").ok
+        assert rig.request("run", trajectory=short_move(rig), controller="pd").ok
+        tracker = rig.loop._tracker
+        rig.run_until(lambda: rig.loop._phase == 2, 300)
+        # The hold law's last command is in the tracker's history, not a zero.
+        held = rig.loop._holder._history[-1]
+        assert np.any(held != 0.0) and np.array_equal(tracker._history[0], held)
+    finally:
+        rig.close()
