@@ -66,6 +66,10 @@ JUMP_CHECK_MAX_PERIODS = 3
 OUTAGE_UNHOMES_PERIODS = 5
 #: The serial box's clock wraps at 2^32 us; a step back by that much is a wrap, not a reboot.
 DEVICE_CLOCK_WRAP_S = 2 ** 32 * 1e-6
+#: At shutdown, how long the loop waits for the telemetry writer [s], and how long close() then
+#: waits for its thread: together well inside the unit's TimeoutStopSec (20 s).
+SHUTDOWN_DRAIN_S = 10.0
+WRITER_STOP_S = 5.0
 
 
 def _floats3(v: Any) -> Vec3:
@@ -258,7 +262,7 @@ class ControlLoop:
         self._finish_ending()
         self.driver.close()
         self._answer_queued(OperatorReply.refused("the daemon is shutting down"))  # nobody will take them
-        self._writer.stop()
+        self._writer.stop(WRITER_STOP_S)
         self._release_gc()
         self._opened = False
 
@@ -383,7 +387,8 @@ class ControlLoop:
         self._record(now, ref, out, u_ctrl, u, tick, exec_s)
         self._finish_ending()
         if shutting_down:
-            self._writer.drain(60.0)
+            if not self._writer.drain(SHUTDOWN_DRAIN_S):
+                self._writer.report_unwritten(f"shutdown waited {SHUTDOWN_DRAIN_S:g} s")
             self._finished = True
         self._update_gc()
 

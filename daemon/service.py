@@ -18,7 +18,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import structlog
@@ -85,6 +85,10 @@ class Service:
         self.cfg = cfg
         self.notifier = Notifier()
         self._stop_requested = threading.Event()
+        self._stop_signal = ""                  # the first stop signal's name (set by the handler)
+        self._signals = 0
+        self._stop_announced = False
+        self._announce_lock = threading.Lock()
 
     def run(self) -> int:
         from daemon.clock import RealClock
@@ -127,7 +131,8 @@ class Service:
         return self._serve(loop, server)
 
     def _serve(self, loop: Any, server: OperatorServer) -> int:
-        monitor = Monitor(loop, self.notifier, server, summary_interval_s=self.cfg.service.status_summary_interval_s)
+        monitor = Monitor(loop, self.notifier, server, summary_interval_s=self.cfg.service.status_summary_interval_s,
+                          on_poll=self._announce_stop)
         monitor.start()       # before loop.run() applies the real-time settings: threads inherit them
         code = EXIT_OK
         try:
@@ -140,6 +145,7 @@ class Service:
             code = EXIT_RUNTIME
         finally:
             loop.close()          # outputs off first: closing the server and the monitor takes time
+            self._announce_stop()     # if the monitor has not polled since the signal
             server.close()
             monitor.stop()
             self.notifier.close()
@@ -149,17 +155,29 @@ class Service:
 
     def _install_signals(self, loop: Any) -> None:
         def on_signal(signum: int, _frame: Any) -> None:
-            name = signal.Signals(signum).name
-            if self._stop_requested.is_set():
-                log.info("already_stopping", signal=name)
-                return
-            self._stop_requested.set()
-            self.notifier.stopping("controlled stop")
-            log.info("shutdown_requested", signal=name)
-            loop.request_shutdown()
+            # Runs in the loop thread between two bytecodes: flags only.  No logging or socket
+            # I/O here (a log handler's lock may be held by the code it interrupted); the
+            # monitor thread announces the stop (:meth:`_announce_stop`).
+            self._signals += 1
+            if not self._stop_requested.is_set():
+                self._stop_signal = signal.Signals(signum).name
+                self._stop_requested.set()
+                loop.request_shutdown()
 
         signal.signal(signal.SIGTERM, on_signal)
         signal.signal(signal.SIGINT, on_signal)
+
+    def _announce_stop(self) -> None:
+        """Once a stop signal came: tell systemd STOPPING and log it (once; any thread but the
+        signal handler)."""
+        if not self._stop_requested.is_set():
+            return
+        with self._announce_lock:
+            if self._stop_announced:
+                return
+            self._stop_announced = True
+        self.notifier.stopping("controlled stop")
+        log.info("shutdown_requested", signal=self._stop_signal, signals=self._signals)
 
 
 class Monitor:
@@ -167,8 +185,10 @@ class Monitor:
     and fault log lines, and a periodic loop-statistics summary.  Never a line per cycle."""
 
     def __init__(self, loop: Any, notifier: Notifier, server: OperatorServer | None = None, *,
-                 summary_interval_s: float = 60.0, poll_s: float = 0.1) -> None:
+                 summary_interval_s: float = 60.0, poll_s: float = 0.1,
+                 on_poll: Callable[[], None] | None = None) -> None:
         self.loop, self.notifier, self.server = loop, notifier, server
+        self.on_poll = on_poll
         self.summary_interval_s, self.poll_s = summary_interval_s, poll_s
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -189,6 +209,8 @@ class Monitor:
         last_cycle, last_ping, last_summary, last_missed = -1, 0.0, time.monotonic(), 0
         wd_interval = self.notifier.watchdog_s
         while not self._stop.wait(self.poll_s):
+            if self.on_poll is not None:
+                self.on_poll()
             cycle, snap, now = self.loop.cycle_count, self.loop.status(), time.monotonic()
             if cycle > 0 and not self.ready_sent:
                 self.ready_sent = True

@@ -29,8 +29,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import structlog
 
 from controller.indices import QualityIndices, quality_indices
+
+log = structlog.get_logger("scorbotd.telemetry")
 
 FORMAT_VERSION = 1
 
@@ -246,6 +249,7 @@ class TelemetryWriter:
         self._thread: threading.Thread | None = None
         self.errors: list[str] = []
         self._pending = 0
+        self._pending_runs: dict[str, int] = {}    # run directory -> jobs queued, not yet written
         self._idle = threading.Condition()
 
     def start(self) -> None:
@@ -253,12 +257,37 @@ class TelemetryWriter:
             self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
             self._thread.start()
 
-    def stop(self) -> None:
-        """Write everything queued, then end the thread."""
-        if self._thread is not None:
-            self._q.put(None)
-            self._thread.join()
-            self._thread = None
+    def stop(self, timeout_s: float = 5.0) -> bool:
+        """Write everything queued, waiting at most ``timeout_s`` [s], then end the thread.
+
+        Returns:
+            False when the writer had not finished in time (a stuck disk): what was not written
+            is logged and added to :attr:`errors`; the (daemon) thread is abandoned.
+        """
+        if self._thread is None:
+            return True
+        self._q.put(None)
+        self._thread.join(timeout_s)
+        alive = self._thread.is_alive()
+        self._thread = None
+        if alive:
+            self.report_unwritten(f"stop waited {timeout_s:g} s")
+        return not alive
+
+    def unwritten(self) -> dict[str, int]:
+        """Jobs queued but not yet written, per run directory ("memory" for sessions without one)."""
+        with self._idle:
+            return dict(self._pending_runs)
+
+    def report_unwritten(self, why: str) -> None:
+        """Log and record in :attr:`errors` what the writer has not written yet."""
+        left = self.unwritten()
+        if not left:
+            return
+        msg = (f"telemetry writer: {sum(left.values())} job(s) not written ({why}): "
+               + ", ".join(f"{run} ({n})" for run, n in sorted(left.items())))
+        self.errors.append(msg)
+        log.warning("telemetry_not_flushed", why=why, jobs=sum(left.values()), runs=sorted(left))
 
     def drain(self, timeout_s: float = 30.0) -> bool:
         """Wait until every queued job is written (tests, simulate).  True when idle."""
@@ -266,8 +295,10 @@ class TelemetryWriter:
             return self._idle.wait_for(lambda: self._pending == 0, timeout=timeout_s)
 
     def submit(self, job: tuple[Any, ...]) -> None:
+        run = _run_key(job[1])
         with self._idle:
             self._pending += 1
+            self._pending_runs[run] = self._pending_runs.get(run, 0) + 1
         if self._thread is None:      # not started: do it inline (never in a real-time loop)
             self._do(job)
         else:
@@ -338,9 +369,19 @@ class TelemetryWriter:
             elif job[0] == "result":
                 job[1].result = {"error": str(exc), **job[2]}
         finally:
+            run = _run_key(job[1])
             with self._idle:
                 self._pending -= 1
+                left = self._pending_runs.get(run, 1) - 1
+                if left:
+                    self._pending_runs[run] = left
+                else:
+                    self._pending_runs.pop(run, None)
                 self._idle.notify_all()
+
+
+def _run_key(session: Session) -> str:
+    return str(session.run_dir) if session.run_dir is not None else "memory"
 
 
 def _version() -> str:

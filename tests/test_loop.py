@@ -249,3 +249,33 @@ def test_tracking_begins_with_the_hold_laws_commands_in_flight():
         assert np.any(held != 0.0) and np.array_equal(tracker._history[0], held)
     finally:
         rig.close()
+
+
+def test_the_stop_signal_handler_only_sets_flags_and_the_stop_is_announced_once_outside_it():
+    import os
+    import signal as signal_module
+    from types import SimpleNamespace
+
+    from structlog.testing import capture_logs
+
+    from daemon.service import Service
+
+    asked: list[str] = []
+    sent: list[str] = []
+    svc = Service(SimpleNamespace())
+    svc.notifier = SimpleNamespace(stopping=lambda status: sent.append(status))
+    before = signal_module.getsignal(signal_module.SIGTERM), signal_module.getsignal(signal_module.SIGINT)
+    try:
+        svc._install_signals(SimpleNamespace(request_shutdown=lambda: asked.append("shutdown")))
+        with capture_logs() as logs:
+            os.kill(os.getpid(), signal_module.SIGTERM)
+            os.kill(os.getpid(), signal_module.SIGTERM)
+        assert asked == ["shutdown"] and logs == [] and sent == []
+        with capture_logs() as logs:
+            svc._announce_stop()
+            svc._announce_stop()
+        assert sent == ["controlled stop"]
+        assert [(e["event"], e["signal"], e["signals"]) for e in logs] == [("shutdown_requested", "SIGTERM", 2)]
+    finally:
+        signal_module.signal(signal_module.SIGTERM, before[0])
+        signal_module.signal(signal_module.SIGINT, before[1])

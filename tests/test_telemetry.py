@@ -112,3 +112,51 @@ def test_load_run_names_what_is_wrong(tmp_path):
     with pytest.raises(TelemetryError, match="not valid JSON"):
         load_run(tmp_path / "bad")
     assert list_runs(tmp_path) == []
+
+
+def _stuck_disk(rig: DaemonRig):
+    """Make the rig's telemetry writer hang on its next chunk until the returned event is set."""
+    import threading
+
+    release = threading.Event()
+    session_cls = type(rig.loop.last_session)
+    write_chunk = session_cls._write_chunk
+
+    def stuck(self, buf, n, number):
+        release.wait()
+        write_chunk(self, buf, n, number)
+
+    session_cls._write_chunk = stuck
+    return release, lambda: setattr(session_cls, "_write_chunk", write_chunk)
+
+
+def test_shutdown_with_a_stuck_writer_is_bounded_and_says_what_was_not_written(tmp_path, monkeypatch):
+    import daemon.loop as loop_module
+
+    monkeypatch.setattr(loop_module, "SHUTDOWN_DRAIN_S", 0.05)
+    monkeypatch.setattr(loop_module, "WRITER_STOP_S", 0.05)
+    rig = _rig(tmp_path)
+    assert rig.request("start").ok
+    reply = rig.request("run", trajectory=short_move(rig), controller="pd")
+    release, restore = _stuck_disk(rig)
+    try:
+        rig.cycles(20)
+        rig.loop.request_shutdown()
+        rig.run_until(lambda: rig.loop.finished, 300)        # finishes although nothing was written
+        rig.close()
+        assert rig.sim.enabled == (False, False, False)
+        errors = rig.loop.writer_errors
+        assert errors and "not written" in errors[0] and reply.data["run_dir"] in errors[0]
+    finally:
+        restore()
+        release.set()
+
+
+def test_writer_stop_waits_for_the_queue_when_the_disk_is_well(tmp_path):
+    rig = _rig(tmp_path)
+    assert rig.request("start").ok
+    reply = rig.request("run", trajectory=short_move(rig), controller="pd")
+    rig.cycles(120)
+    rig.close()
+    assert rig.loop.writer_errors == []
+    assert len(load_run(reply.data["run_dir"]).data["cycle"]) >= 120
