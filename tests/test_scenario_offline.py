@@ -26,7 +26,7 @@ ORDERED_INDICES = ("e_max", "s_max")
 #: a residual s of 3e-4): a strict order there is not attainable.
 NOMINAL_MNN_DHP = ("MNN <= DHP on e_max2 (0.005142 vs 0.00564), e_max3 (0.002211 vs 0.002631) and s_max2 "
                    "(0.03977 vs 0.03978, the first step's gravity sag, equal for every zero-weight start)")
-REALISM_MNN_DHP = "MNN <= DHP on e_max2 (0.03702 vs 0.04199) and e_max3 (0.05927 vs 0.06032)"
+REALISM_MNN_DHP = "MNN <= DHP on e_max2 (0.03728 vs 0.04201) and e_max3 (0.05927 vs 0.06022)"
 CONTROLLERS = ("pd", "mnn", "dhp")
 
 
