@@ -42,15 +42,16 @@ from controller.factory import ControllersConfig, make_controller, make_hold_con
 from controller.trajectory import Trajectory, point_to_point
 from daemon.clock import Clock, Tick
 from daemon.homing import HomingSequence
+from daemon.cycle_timing import CycleTiming
 from daemon.limits import LimitChain
+from daemon.measurement import Measurement
 from daemon.motion import BrakingProfile, HoldProfile, Profile, reference_at
-from daemon.operator import (REQUEST_KINDS, FaultRecord, LoopStats, OperatorReply, OperatorRequest, RunInfo,
+from daemon.operator import (REQUEST_KINDS, FaultRecord, OperatorReply, OperatorRequest, RunInfo,
                              RunResult, StatusSnapshot)
 from daemon.realtime import apply_realtime
 from daemon.safety import FAULTS, LATCHED, POWERED, Event, SafetyConfig, SafetyMachine, State
 from daemon.telemetry import (PHASE_APPROACH, PHASE_HOLD, PHASE_HOMING, PHASE_STOPPING, PHASE_TRAJECTORY, Session,
                               TelemetryWriter)
-from daemon.velocity import VelocityEstimator
 from drivers.base import SAFE_COMMAND, Command, Driver, Feedback
 
 Vec3 = tuple[float, float, float]
@@ -58,14 +59,6 @@ _ZERO3: Vec3 = (0.0, 0.0, 0.0)
 _NAN3: Vec3 = (math.nan, math.nan, math.nan)
 _ZERO9 = (0.0,) * 9     # e, e2, s of a cycle without a law
 _ZERO18 = (0.0,) * 18   # U_A .. critic_error of a cycle without a law
-#: The encoder-jump check allows the motion of at most this many periods, however long since the
-#: last good read (after a 2 s outage 5 v_max dt let a wrong zero of 10 rad through).
-JUMP_CHECK_MAX_PERIODS = 3
-#: Failed reads for longer than this many periods lose an incremental encoder's zero (the device
-#: may have rebooted with its counters at 0, or the arm moved unobserved).
-OUTAGE_UNHOMES_PERIODS = 5
-#: The serial box's clock wraps at 2^32 us; a step back by that much is a wrap, not a reboot.
-DEVICE_CLOCK_WRAP_S = 2 ** 32 * 1e-6
 #: At shutdown, how long the loop waits for the telemetry writer [s], and how long close() then
 #: waits for its thread: together well inside the unit's TimeoutStopSec (20 s).
 SHUTDOWN_DRAIN_S = 10.0
@@ -110,39 +103,6 @@ class _Pending:
     session: Session | None = None
 
 
-class _Timing:
-    """Rings of recent lateness and execution times; statistics recomputed every few cycles."""
-
-    def __init__(self, n: int) -> None:
-        self._rings = np.zeros((2, n))   # both rings in one array: refresh is one percentile call
-        self.lateness = self._rings[0]
-        self.exec = self._rings[1]
-        self.n = 0
-        self.missed = 0
-        self.overruns = 0
-        self.consecutive_bad = 0
-        self.stats = LoopStats()
-
-    def add(self, lateness_s: float, exec_s: float, missed: int, period_s: float) -> None:
-        i = self.n % len(self.lateness)
-        self.lateness[i] = lateness_s
-        self.exec[i] = exec_s
-        self.n += 1
-        self.missed += missed
-        over = exec_s > period_s
-        self.overruns += over
-        self.consecutive_bad = self.consecutive_bad + 1 if (missed or over) else 0
-
-    def refresh(self) -> LoopStats:
-        m = min(self.n, len(self.lateness))
-        if m:
-            rings = self._rings[:, :m]
-            (lp50, ep50), (lp99, ep99) = np.percentile(rings, [50, 99], axis=1).tolist()
-            lmax, emax = rings.max(axis=1).tolist()
-            self.stats = LoopStats(lp50, lp99, lmax, ep50, ep99, emax, self.missed, self.overruns)
-        return self.stats
-
-
 class ControlLoop:
     """The daemon's control loop.  See the module docstring; the API is docs/architecture.md's.
 
@@ -175,35 +135,20 @@ class ControlLoop:
         self._holder = make_hold_controller(controllers, self.model, loop.controller_delay_cycles,
                                             not driver.measures_velocity)
         self._limits = LimitChain(arm.limits, safety, driver.u_limit)
-        self._velocity = VelocityEstimator(self.h, loop.velocity_filter_hz)
         self._machine = SafetyMachine()
         self._writer = TelemetryWriter(run_root, loop.telemetry_chunk_cycles, loop.telemetry_buffer_cycles)
         self._requests: queue.SimpleQueue[_Pending] = queue.SimpleQueue()
-        self._timing = _Timing(loop.stats_window_cycles)
+        self._timing = CycleTiming(loop.stats_window_cycles)
         self._shutdown = threading.Event()
         self._finished = False
         self.realtime_warnings: list[str] = []
         self.writer_errors = self._writer.errors
         self._cycle = 0
         self._opened = False
-        # measurement
-        self._offset = [0.0, 0.0, 0.0]      # homing offsets [rad]; floats: the cycle adds them per joint
-        self._homed = [False, False, False]
-        self._q = np.zeros(3)
-        self._qd = np.zeros(3)
-        self._fb: Feedback | None = None
-        self._read_error: str | None = None
-        self._failed_reads = 0
-        self._unhomed_why = ["", "", ""]    # why a joint lost its zero (the refusal of run says so)
-        # Un-homed by hard_limit or home_switch: the offset is still the last calibration, and reset
-        # judges those causes on it (docs/safety.md) although RUNNING needs a new homing.
-        self._calibration_kept = [False, False, False]
-        self._prev_q_raw: list[float] | None = None
-        self._prev_counts: tuple[int, int, int] | None = None
-        self._prev_time: float | None = None
-        self._prev_dev_time: float | None = None
-        self._freeze_cycles = [0, 0, 0]
-        self._freeze_window = safety.freeze_window_cycles(self.h)
+        self._measured = Measurement(arm=arm, safety=safety, model=self.model, driver=driver, period_s=self.h,
+                                     velocity_filter_hz=loop.velocity_filter_hz, machine=self._machine,
+                                     fault=self._fault,
+                                     new_frame=self._holder.reset)   # forget the old frame's positions
         self._u_written: Vec3 = _ZERO3
         self._estop_sent = False
         self._cycle_since_enable = 0
@@ -227,6 +172,23 @@ class ControlLoop:
         self.last_session: Session | None = None
         self._gc_frozen = False
         self._status = self._snapshot(None, _ZERO3, _ZERO3, _ZERO3, progress=0.0)
+
+    # Calibration by hand (tests): the measurement owns the offsets and homed flags.
+    @property
+    def _offset(self) -> list[float]:
+        return self._measured.offset
+
+    @_offset.setter
+    def _offset(self, offset_rad: list[float]) -> None:
+        self._measured.offset = offset_rad
+
+    @property
+    def _homed(self) -> list[bool]:
+        return self._measured.homed
+
+    @_homed.setter
+    def _homed(self, homed: list[bool]) -> None:
+        self._measured.homed = homed
 
     # ------------------------------------------------------------------ public API
     @property
@@ -362,7 +324,7 @@ class ControlLoop:
             self._answer_queued(failed)      # the next cycle may fail the same way: nobody waits for it
 
     def _cycle_body(self, tick: Tick, t_start: float, now: float, replies: list[tuple[_Pending, OperatorReply]]) -> None:
-        self._read(now)
+        self._measured.read(now, self._u_written)
         self._checks(now)
         if self._pending_reset is not None:
             replies.append((self._pending_reset, self._finish_reset(now)))
@@ -393,112 +355,8 @@ class ControlLoop:
         self._update_gc()
 
     # ------------------------------------------------------------------ read and checks
-    def _read(self, now: float) -> None:
-        try:
-            fb = self.driver.read()
-        except TimeoutError as exc:
-            self._fb, self._read_error = None, f"driver timeout: {exc}"
-            self._failed_reads += 1
-            self._fault("driver_timeout", str(exc) or "no reply", now)
-            return
-        except (OSError, ValueError) as exc:
-            self._fb, self._read_error = None, f"driver link: {exc}"
-            self._failed_reads += 1
-            self._fault("driver_io", f"{type(exc).__name__}: {exc}", now)
-            return
-        self._fb, self._read_error = fb, None
-        if not fb.referenced:
-            self._check_zero_kept(fb, now)
-        self._failed_reads = 0
-        # Floats, not a numpy 3-vector: each of the checks below looks at single joints.
-        r1, r2, r3 = fb.q_rad
-        q_raw = [float(r1), float(r2), float(r3)]
-        if not (math.isfinite(q_raw[0]) and math.isfinite(q_raw[1]) and math.isfinite(q_raw[2])):
-            qa = np.asarray(q_raw)
-            j = int(np.flatnonzero(~np.isfinite(qa))[0]) + 1
-            self._fault("nonfinite_feedback", f"joint {j} angle {qa[j - 1]!r}", now, joint=j)
-            return
-        if fb.referenced and not all(self._homed):
-            self._homed = [True, True, True]
-            self._offset = [0.0, 0.0, 0.0]
-            self._holder.reset()                 # a new position frame: forget the old one's positions
-        dt = now - self._prev_time if self._prev_time is not None else self.h
-        if self._prev_dev_time is not None:
-            ddev = fb.device_time_s - self._prev_dev_time
-            if 0.0 < ddev < 10.0 * self.h:
-                dt = ddev
-        self._jump_check(q_raw, min(max(dt, self.h), JUMP_CHECK_MAX_PERIODS * self.h), now)
-        self._freeze_check(fb, now)
-        self._prev_q_raw, self._prev_counts = q_raw, fb.counts
-        self._prev_time, self._prev_dev_time = now, fb.device_time_s
-        off = self._offset
-        self._q = np.array((q_raw[0] + off[0], q_raw[1] + off[1], q_raw[2] + off[2]))
-        self._qd = self._velocity.update(self._q, fb.qd_rad_s, dt)
-        qd = self._qd
-        if not (math.isfinite(qd[0]) and math.isfinite(qd[1]) and math.isfinite(qd[2])):
-            self._fault("nonfinite_feedback", "velocity not finite", now)
-            self._qd = np.zeros(3)
-
-    def _check_zero_kept(self, fb: Feedback, now: float) -> None:
-        """Un-home the incremental joints when their zero may be gone: after a read outage longer
-        than a few periods, or when the device clock went backwards (the device rebooted)."""
-        if self._prev_time is None:
-            return
-        why = ""
-        gap = now - self._prev_time
-        if self._failed_reads and gap > OUTAGE_UNHOMES_PERIODS * self.h:
-            why = f"no feedback for {gap:.3g} s"
-        elif self._prev_dev_time is not None and fb.device_time_s < self._prev_dev_time:
-            back = self._prev_dev_time - fb.device_time_s
-            if abs(back - DEVICE_CLOCK_WRAP_S + gap) > OUTAGE_UNHOMES_PERIODS * self.h:
-                why = f"the device clock went back {back:.3g} s (the device restarted)"
-        if why:
-            self._unhome(range(3), f"encoder zero lost: {why}")
-
-    def _unhome(self, joints: Any, why: str, keep_calibration: bool = False) -> None:
-        for j in joints:
-            if self._homed[j]:
-                self._homed[j] = False
-                self._unhomed_why[j] = why
-                self._calibration_kept[j] = keep_calibration
-            elif not keep_calibration:
-                self._calibration_kept[j] = False
-
-    def _jump_check(self, q_raw: list[float], dt: float, now: float) -> None:
-        if self._prev_q_raw is None:
-            return
-        lim = self.arm.limits
-        for j in range(3):
-            if math.isnan(self._prev_q_raw[j]):
-                continue
-            allowed = self.safety.encoder_jump_factor * lim.v_max_rad_s[j] * dt + self.safety.encoder_jump_floor_rad
-            step = abs(q_raw[j] - self._prev_q_raw[j])
-            if step > allowed:
-                self._fault("encoder_jump", f"joint {j + 1} moved {step:.4g} rad in one cycle "
-                                            f"(at most {allowed:.4g} rad possible)", now, joint=j + 1)
-
-    def _freeze_check(self, fb: Feedback, now: float) -> None:
-        if self._prev_counts is None or self._machine.state not in POWERED:
-            self._freeze_cycles = [0, 0, 0]
-            return
-        counts, prev = fb.counts, self._prev_counts
-        if counts[0] != prev[0] and counts[1] != prev[1] and counts[2] != prev[2]:
-            self._freeze_cycles = [0, 0, 0]    # every encoder moved (the usual cycle): G not needed
-            return
-        g = plant_model.gravity(self.model, self._q)
-        for j in range(3):
-            pushing = abs(self._u_written[j] - g[j]) > self.safety.encoder_freeze_u
-            if pushing and counts[j] == prev[j]:
-                self._freeze_cycles[j] += 1
-                if self._freeze_cycles[j] >= self._freeze_window:
-                    self._fault("encoder_freeze", f"joint {j + 1}: |u - G| > {self.safety.encoder_freeze_u:g} "
-                                                  f"for {self._freeze_cycles[j]} cycles without a count",
-                                now, joint=j + 1)
-            else:
-                self._freeze_cycles[j] = 0
-
     def _checks(self, now: float) -> None:
-        fb = self._fb
+        fb = self._measured.fb
         if fb is None:
             return
         if fb.estop_input:
@@ -516,25 +374,9 @@ class ControlLoop:
         for msg, kind, j in self._position_checks(fb):
             self._fault(kind, msg, now, joint=j)
 
-    def _position_checks(self, fb: Feedback, for_reset: bool = False) -> list[tuple[str, str, int]]:
-        """Switch and hard-limit consistency of homed joints (for a reset also of the joints
-        these very checks un-homed, on their last calibration)."""
-        out = []
-        h, lim, sf = self.arm.homing, self.arm.limits, self.safety
-        for j in range(3):
-            if not (self._homed[j] or (for_reset and self._calibration_kept[j])):
-                continue
-            q = self._q[j]
-            if q < lim.hard_min_rad[j] - sf.hard_limit_margin_rad or q > lim.hard_max_rad[j] + sf.hard_limit_margin_rad:
-                out.append((f"joint {j + 1} reads {q:.4f} rad, beyond its span "
-                            f"[{lim.hard_min_rad[j]:.4f}, {lim.hard_max_rad[j]:.4f}] rad", "hard_limit", j + 1))
-            if fb.home_switch[j]:
-                lo = min(h.switch_edge_rad[j], h.switch_edge_rad[j] + h.search_direction[j] * h.switch_width_rad[j])
-                hi = lo + h.switch_width_rad[j]
-                if q < lo - sf.switch_check_margin_rad or q > hi + sf.switch_check_margin_rad:
-                    out.append((f"joint {j + 1} home switch closed at {q:.4f} rad; it closes only over "
-                                f"[{lo:.4f}, {hi:.4f}] rad", "home_switch", j + 1))
-        return out
+    def _position_checks(self, fb: Feedback) -> list[tuple[str, str, int]]:
+        """The cycle's position watchdog (hard limits, home switch); a seam for fault injection."""
+        return self._measured.position_checks(fb)
 
     def _check_overruns(self, now: float, tick: Tick) -> None:
         # The bad cycles before this one, and this one if its deadline was already missed (its
@@ -545,19 +387,6 @@ class ControlLoop:
                                     f"the {self.h * 1e3:g} ms period", now)
             self._timing.consecutive_bad = 0    # a new count: the stop is not a second fault
 
-    def _reset_causes(self) -> tuple[str, ...]:
-        """Descriptions of latched causes still present (RESET is refused while any is)."""
-        fb = self._fb
-        if fb is None:
-            return (self._read_error or "no reply from the device",)
-        causes = []
-        if fb.estop_input:
-            causes.append("the EMERGENCY button is still pressed: release it")
-        if fb.faults:
-            causes.append("the device still latches " + ", ".join(sorted(fb.faults)))
-        causes.extend(msg for msg, _, _ in self._position_checks(fb, for_reset=True))
-        return tuple(causes)
-
     # ------------------------------------------------------------------ faults and transitions
     def _fault(self, kind: str, cause: str, now: float, joint: int | None = None) -> None:
         spec_ = FAULTS[kind]
@@ -567,10 +396,10 @@ class ControlLoop:
         record = FaultRecord(now, self._cycle, kind, spec_.category, cause, joint)
         tr = self._machine.latch(record)
         if kind in ("encoder_jump", "encoder_freeze", "home_switch", "hard_limit", "driver_io") and not (
-                self._fb is not None and self._fb.referenced):
+                self._measured.fb is not None and self._measured.fb.referenced):
             # The encoder's zero can no longer be trusted.
-            self._unhome([joint - 1] if joint else range(3), f"encoder zero lost: {kind.replace('_', ' ')}",
-                         keep_calibration=kind in ("home_switch", "hard_limit"))
+            self._measured.unhome([joint - 1] if joint else range(3), f"encoder zero lost: {kind.replace('_', ' ')}",
+                                  keep_calibration=kind in ("home_switch", "hard_limit"))
         if tr.after is State.STOPPING and before is not State.STOPPING:
             self._enter_stopping(now)
         elif tr.after in LATCHED and before not in LATCHED:
@@ -578,13 +407,13 @@ class ControlLoop:
             self._end_session(f"fault: {kind}" if tr.after is State.FAULT else f"estop: {kind}")
 
     def _enter_enabled(self, now: float, hold_q: np.ndarray | None = None) -> None:
-        q = self._q.copy() if hold_q is None else hold_q
+        q = self._measured.q.copy() if hold_q is None else hold_q
         self._set_profile(HoldProfile(q), now)
         self._phase = PHASE_HOLD
         self._homing = None
 
     def _enter_stopping(self, now: float) -> None:
-        self._set_profile(BrakingProfile(self._q, self._qd, self.arm.limits,
+        self._set_profile(BrakingProfile(self._measured.q, self._measured.qd, self.arm.limits,
                                          self.safety.stop_deceleration_fraction), now)
         self._phase = PHASE_STOPPING
         self._homing = None
@@ -639,7 +468,7 @@ class ControlLoop:
         m = self._machine
         if kind == "reset":
             if m.state not in LATCHED:
-                return OperatorReply.refused(m.refusal(Event.RESET, tuple(self._homed)))
+                return OperatorReply.refused(m.refusal(Event.RESET, tuple(self._measured.homed)))
             if self._pending_reset is not None:
                 return OperatorReply.refused(f"state {m.state.name}: a reset is already in progress; "
                                              "wait for its answer")
@@ -659,15 +488,14 @@ class ControlLoop:
             return OperatorReply.success("emergency stop latched; run scorbotctl reset when safe",
                                          state=m.state.name)
         before = m.state
-        tr = m.handle(event, homed=tuple(self._homed), reason="operator_stop")
+        tr = m.handle(event, homed=tuple(self._measured.homed), reason="operator_stop")
         if not tr.accepted:
             message = tr.message
             if event is Event.RUN and before is State.ENABLED:
-                whys = sorted({w for w, h in zip(self._unhomed_why, self._homed) if w and not h})
-                message += "".join(f" ({w})" for w in whys)
+                message += "".join(f" ({w})" for w in self._measured.unhomed_reasons())
             return OperatorReply.refused(message, state=before.name)
         if kind == "start":
-            self._velocity.reset()
+            self._measured.velocity.reset()
             self._holder.reset()     # no commands in flight from before the power-on, no old position
             self._enter_enabled(now)
             self._cycle_since_enable = 0
@@ -676,18 +504,18 @@ class ControlLoop:
                 self._end_reason = "operator_stop"
                 self._enter_stopping(now)
         elif kind == "home":
-            if not (self._fb is not None and self._fb.referenced):
+            if not (self._measured.fb is not None and self._measured.fb.referenced):
                 # The joints to home lose their old zero now: its switch and limit checks would
                 # fault on a zero that drifted, mid-homing.
-                self._unhome([j - 1 for j in self.arm.homing.order], "homing did not finish")
-            self._homing = HomingSequence(self.arm, self.safety, self._q, now)
+                self._measured.unhome([j - 1 for j in self.arm.homing.order], "homing did not finish")
+            self._homing = HomingSequence(self.arm, self.safety, self._measured.q, now)
             self._phase = PHASE_HOMING
             self._start_session(p.session, "homing", "hold")
         elif kind == "run":
             assert p.request.trajectory is not None and p.controller is not None
             traj = p.request.trajectory
             self._trajectory, self._tracker = traj, p.controller
-            approach = point_to_point(self._q, traj.start_q, self.arm.limits, name="approach",
+            approach = point_to_point(self._measured.q, traj.start_q, self.arm.limits, name="approach",
                                       speed_fraction=self.safety.approach_speed_fraction, settle_s=0.5)
             self._set_profile(approach, now)
             self._approach_end = now + approach.duration_s
@@ -697,12 +525,11 @@ class ControlLoop:
                                      run_dir=str(p.session.run_dir) if p.session and p.session.run_dir else None)
 
     def _finish_reset(self, now: float) -> OperatorReply:
-        causes = self._reset_causes()
+        causes = self._measured.reset_causes()
         tr = self._machine.handle(Event.RESET, causes_present=causes)
         if not tr.accepted:
             return OperatorReply.refused(tr.message + "; then reset again", state=tr.before.name)
-        self._velocity.reset()
-        self._freeze_cycles = [0, 0, 0]
+        self._measured.reset_checks()
         self._phase = PHASE_HOLD
         return OperatorReply.success(f"{tr.before.name} -> DISABLED; run scorbotctl start to power on",
                                      state="DISABLED")
@@ -726,7 +553,7 @@ class ControlLoop:
         the same cycle (at most a few times: every change moves toward a safer state)."""
         for _ in range(4):
             state = self._machine.state
-            if state not in POWERED or self._fb is None:
+            if state not in POWERED or self._measured.fb is None:
                 return None, None, _ZERO3, _ZERO3
             try:
                 ref, out = self._law(state, now)
@@ -746,14 +573,14 @@ class ControlLoop:
             if self._following_error(ref, out, now):
                 continue
             u_ctrl = _floats3(out.u)
-            lim = self._limits.apply(u_ctrl, self._q, self._qd, self._homed)
+            lim = self._limits.apply(u_ctrl, self._measured.q, self._measured.qd, self._measured.homed)
             if lim.nonfinite is not None:
                 self._fault("nonfinite_output", f"joint {lim.nonfinite} u = {u_ctrl[lim.nonfinite - 1]!r}", now,
                             joint=lim.nonfinite)
                 continue
             if lim.soft_limit_breach is not None:
                 j = lim.soft_limit_breach
-                self._fault("soft_limit", f"joint {j} at {self._q[j - 1]:.4f} rad moving outward", now, joint=j)
+                self._fault("soft_limit", f"joint {j} at {self._measured.q[j - 1]:.4f} rad moving outward", now, joint=j)
                 if self._machine.state is not state:
                     continue
             return out, ref, u_ctrl, lim.u  # type: ignore[return-value]
@@ -774,24 +601,17 @@ class ControlLoop:
                 self._end_session(f"fault: {self._machine.faults[0].kind}" if self._machine.faults else "fault")
             raise _StateChanged()
         ref = reference_at(self._profile, now - self._t_profile)
-        return ref, self._holder.step(self._q, self._qd, ref, self.h)
+        return ref, self._holder.step(self._measured.q, self._measured.qd, ref, self.h)
 
     def _homing_law(self, now: float) -> tuple[Reference, ControlOutput]:
-        assert self._homing is not None and self._fb is not None
-        step = self._homing.step(now, self._q, self._qd, self._fb.home_switch)
+        assert self._homing is not None and self._measured.fb is not None
+        step = self._homing.step(now, self._measured.q, self._measured.qd, self._measured.fb.home_switch)
         if step.zero_joint is not None:
             j = step.zero_joint - 1
             self.driver.zero_encoders([step.zero_joint])
             if isinstance(self._holder, DelayCompensated):   # its last position, in the new frame
-                self._holder.shift_frame(j, float(step.offset_rad) - float(self._q[j]))
-            self._offset[j] = float(step.offset_rad)
-            self._q[j] = step.offset_rad         # what the zeroed encoder reads from now on
-            self._homed[j] = True
-            self._unhomed_why[j] = ""
-            self._calibration_kept[j] = False
-            if self._prev_q_raw is not None:
-                self._prev_q_raw[j] = math.nan   # no jump check across the re-zeroing
-            self._velocity.reset([j])
+                self._holder.shift_frame(j, float(step.offset_rad) - float(self._measured.q[j]))
+            self._measured.zeroed(j, step.offset_rad)
         if step.failure is not None:
             self._fault("homing_failed", step.failure, now, joint=step.joint)
             raise _StateChanged()
@@ -799,7 +619,7 @@ class ControlLoop:
             self._machine.handle(Event.HOMING_DONE)
             self._enter_enabled(now, step.reference.q)
             self._end_session("finished")
-        return step.reference, self._holder.step(self._q, self._qd, step.reference, self.h)
+        return step.reference, self._holder.step(self._measured.q, self._measured.qd, step.reference, self.h)
 
     def _running_law(self, now: float) -> tuple[Reference, ControlOutput]:
         traj, tracker = self._trajectory, self._tracker
@@ -807,7 +627,7 @@ class ControlLoop:
         if self._phase == PHASE_APPROACH:
             ref = reference_at(self._profile, now - self._t_profile)
             if now >= self._approach_end:
-                if float(np.max(np.abs(self._q - traj.start_q))) <= self.safety.approach_tolerance_rad:
+                if float(np.max(np.abs(self._measured.q - traj.start_q))) <= self.safety.approach_tolerance_rad:
                     self._phase = PHASE_TRAJECTORY
                     self._t_traj0 = now
                     if isinstance(tracker, DelayCompensated) and isinstance(self._holder, DelayCompensated):
@@ -816,7 +636,7 @@ class ControlLoop:
                     self._stop("stale_trajectory", now)
                     raise _StateChanged()
             if self._phase == PHASE_APPROACH:
-                return ref, self._holder.step(self._q, self._qd, ref, self.h)
+                return ref, self._holder.step(self._measured.q, self._measured.qd, ref, self.h)
         t = now - self._t_traj0
         if t > traj.duration_s + 1e-9:
             self._stop("finished", now)
@@ -826,7 +646,7 @@ class ControlLoop:
             self._set_payload(load)
         q_d, qd_d, qdd_d = traj.sample(t)
         ref = Reference(q_d, qd_d, qdd_d)
-        return ref, tracker.step(self._q, self._qd, ref, self.h)
+        return ref, tracker.step(self._measured.q, self._measured.qd, ref, self.h)
 
     def _set_payload(self, on: bool) -> None:
         setter = getattr(self.driver, "set_payload", None)
@@ -837,7 +657,7 @@ class ControlLoop:
     def _following_error(self, ref: Reference, out: ControlOutput, now: float) -> bool:
         sf = self.safety
         for j in range(3):
-            e = abs(self._q[j] - ref.q[j])
+            e = abs(self._measured.q[j] - ref.q[j])
             limit = sf.following_error_limit(j, float(ref.qd[j]))
             if e > limit:
                 self._fault("following_error", f"joint {j + 1}: |e| = {e:.4f} rad > {limit:.4f} rad", now, joint=j + 1)
@@ -932,8 +752,8 @@ class ControlLoop:
             self._last_result, self._last_result_session = res, None
         return StatusSnapshot.of(
             state=self._machine.state.name, cycle=self._cycle, time_s=self.clock.now() if self._opened else 0.0,
-            homed=tuple(self._homed), faults=tuple(self._machine.faults),  # type: ignore[arg-type]
-            q=_floats3(self._q), qd=_floats3(self._qd),
+            homed=tuple(self._measured.homed), faults=tuple(self._machine.faults),  # type: ignore[arg-type]
+            q=_floats3(self._measured.q), qd=_floats3(self._measured.qd),
             e=e, s=s, u=u, loop=self._timing.stats, run=run, last_result=res, driver=self.driver.name)
 
     def _publish(self, out: ControlOutput | None, now: float) -> None:
@@ -959,14 +779,14 @@ class ControlLoop:
         b, i = slot
         # The float fields in ROW_FIELDS order (daemon/telemetry.py), one assignment for all.
         row = [now]
-        row.extend(self._q)
-        row.extend(self._qd)
+        row.extend(self._measured.q)
+        row.extend(self._measured.qd)
         if ref is not None:
             row.extend(ref.q)
             row.extend(ref.qd)
             row.extend(ref.qdd)
         else:
-            row.extend(self._q)
+            row.extend(self._measured.q)
             row.extend(_ZERO3)
             row.extend(_ZERO3)
         if out is not None:
