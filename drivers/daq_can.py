@@ -98,7 +98,9 @@ class DaqCanDriver(Driver):
 
     Feedback: ``enabled`` is status bit 0 for all three axes; ``faults`` holds "estop",
     "watchdog", "encoder" from the status bits and "heartbeat" when no heartbeat came within
-    ``heartbeat_timeout_s`` or the node is not operational; ``output`` is the last DAC value sent,
+    ``heartbeat_timeout_s`` or the node is not operational (a heartbeat older than the driver's
+    last NMT start does not count against a node that answers SYNC: it sends PDOs only while
+    operational); ``output`` is the last DAC value sent,
     in the u scale, while the outputs are enabled (the protocol does not echo outputs);
     ``device_time_s`` is the host's monotonic time at which the ENC3_IO reply arrived.
     """
@@ -116,6 +118,7 @@ class DaqCanDriver(Driver):
         self._seq = 0
         self._offset = [0, 0, 0]
         self._last_dac_mv = (0, 0, 0)
+        self._start_sent_s: float | None = None   # monotonic time of the last NMT start sent
 
     # -- lifecycle ------------------------------------------------------------------------------
     @property
@@ -173,7 +176,7 @@ class DaqCanDriver(Driver):
             raise DriverTimeout(f"daq-can: no HEARTBEAT (id 0x{cc.HEARTBEAT_BASE + o.node_id:03X}) from {where} "
                                 f"within {o.open_timeout_s} s; bad frames seen: {router.bad_frames}")
         self._check_link()
-        self._send(cc.Nmt(cc.NMT_START, o.node_id))
+        self._send_start()
         deadline = time.monotonic() + o.open_timeout_s
         while True:
             hb = router.heartbeat
@@ -256,8 +259,19 @@ class DaqCanDriver(Driver):
         self._send_dac(mv, ctrl, zeroing=not ctrl & cc.CTRL_ENABLE)
 
     def clear_faults(self) -> None:
-        """Send a DAC frame with ctrl bit 2 (clear latched faults), 0 mV and enable off, so a
-        clear never starts motion."""
+        """Restart a node that is alive but not operational (its heartbeat is recent and says
+        boot-up, pre-operational or stopped: it rebooted) with NMT start, then send a DAC frame
+        with ctrl bit 2 (clear latched faults), 0 mV and enable off.  Neither enables the outputs:
+        a clear never starts motion (a node enters operational with its outputs off).  A node
+        whose heartbeat is missing is left alone: the "heartbeat" fault stays.
+
+        Raises:
+            DriverIOError: the driver is not open, or the bus / Notifier thread failed.
+        """
+        self._check_link()
+        hb = self._router.heartbeat if self._router else None
+        if hb is not None and hb[0] != cc.STATE_OPERATIONAL and self._heartbeat_recent(hb):
+            self._send_start()
         self._send_dac((0, 0, 0), cc.CTRL_CLEAR)
 
     def zero_encoders(self, joints: Sequence[int]) -> None:
@@ -310,10 +324,24 @@ class DaqCanDriver(Driver):
         if zeroing:
             self._check_link()
 
+    def _send_start(self) -> None:
+        # The time before the frame goes out: a heartbeat received after it is never taken for
+        # one sent before the start.
+        self._start_sent_s = time.monotonic()
+        self._send(cc.Nmt(cc.NMT_START, self.options.node_id))
+
+    def _heartbeat_recent(self, hb: tuple[int, float]) -> bool:
+        return time.monotonic() - hb[1] <= self.options.heartbeat_timeout_s
+
     def _heartbeat_ok(self) -> bool:
+        """A recent heartbeat saying operational, judged right after the node answered a SYNC
+        (:meth:`read`): a non-operational heartbeat received before our last NMT start is out of
+        date then (a real node need not announce the change at once; its next periodic
+        heartbeat will)."""
         hb = self._router.heartbeat if self._router else None
-        return (hb is not None and hb[0] == cc.STATE_OPERATIONAL
-                and time.monotonic() - hb[1] <= self.options.heartbeat_timeout_s)
+        if hb is None or not self._heartbeat_recent(hb):
+            return False
+        return hb[0] == cc.STATE_OPERATIONAL or (self._start_sent_s is not None and hb[1] <= self._start_sent_s)
 
     def _sample(self) -> tuple[tuple[int, int, int], cc.Enc3Io, float]:
         """SYNC until a matching ENC12 + ENC3_IO pair arrives: (raw counts, ENC3_IO, receive time)."""

@@ -441,6 +441,121 @@ def test_the_frame_router_never_raises():
     assert router.replies.get_nowait() == cc.Enc12(1, 0, 0)
 
 
+
+# -- a node that reboots -----------------------------------------------------------------------------
+def _until_timeout(rig, deadline_s=3.0):
+    """Read until the node stops answering (it left state 5); returns the TimeoutError."""
+    end = time.monotonic() + deadline_s
+    while time.monotonic() < end:
+        try:
+            rig.driver.read()
+        except DriverTimeout as exc:
+            return exc
+        time.sleep(0.005)
+    raise AssertionError(f"the node still answers SYNC {deadline_s} s after its reboot")
+
+
+def _nmt_frames(spy):
+    """The NMT frames seen since the last call."""
+    seen = [data for i, data in spy.drain() if i == 0x000]
+    spy.frames.clear()
+    return seen
+
+
+def test_clear_faults_restarts_a_rebooted_node_with_its_outputs_off(rig):
+    spy = Spy(rig.emulator.channel)
+    try:
+        rig.sim.faults.jump(1, 5000)                       # the base's counter far from 0
+        poll(rig, lambda fb: fb.counts[0] >= 5000)
+        rig.emulator.reboot()
+        _until_timeout(rig)                                # pre-operational: no PDOs
+        assert rig.emulator.node.state == cc.STATE_PRE_OPERATIONAL
+        assert rig.sim.enabled == (False, False, False)
+        _nmt_frames(spy)
+        rig.driver.clear_faults()
+        fb = poll(rig, lambda fb: True)                    # answers again, right away
+        assert "heartbeat" not in fb.faults and fb.faults == frozenset()
+        assert fb.enabled == (False, False, False) and rig.sim.enabled == (False, False, False)
+        assert abs(fb.counts[0]) < 50                      # the counter restarted at 0 (the base rests)
+        assert rig.emulator.node.state == cc.STATE_OPERATIONAL
+        assert _nmt_frames(spy) == [bytes([cc.NMT_START, 1])]
+        rig.driver.clear_faults()                          # operational: a plain clear, no NMT
+        rig.driver.read()
+        assert _nmt_frames(spy) == []
+    finally:
+        spy.close()
+
+
+def test_clear_faults_leaves_a_node_without_a_heartbeat_alone(rig):
+    rig.emulator.reboot()
+    _until_timeout(rig)
+    rig.sim.faults.heartbeat_stopped = True                # then it died: not alive, not restarted
+    time.sleep(TOLERANT_OPTIONS.get("heartbeat_timeout_s", 0.35) + 0.1)
+    rig.driver.clear_faults()
+    time.sleep(0.05)
+    assert rig.emulator.node.state == cc.STATE_PRE_OPERATIONAL
+    with pytest.raises(DriverTimeout):
+        rig.driver.read()
+
+
+def test_a_non_operational_heartbeat_from_before_our_start_is_out_of_date(rig):
+    """A real node need not announce state 5 at once: until its next heartbeat, its answer to
+    SYNC shows it is operational.  A non-operational heartbeat after the start is a fault."""
+    router = rig.driver._router
+    rig.sim.faults.heartbeat_stopped = True                # no periodic heartbeat overwrites ours
+    router.heartbeat = (cc.STATE_PRE_OPERATIONAL, time.monotonic())
+    assert "heartbeat" in rig.driver.read().faults
+    rig.driver.clear_faults()                              # alive, not operational: NMT start
+    assert "heartbeat" not in rig.driver.read().faults
+    router.heartbeat = (cc.STATE_BOOT_UP, time.monotonic())   # it rebooted after our start
+    assert "heartbeat" in rig.driver.read().faults
+
+
+def test_the_daemon_resets_after_a_node_reboot_and_the_joints_need_homing(channel):
+    from daemon.clock import RealClock
+    from daemon.loop import ControlLoop, LoopConfig
+    from daemon.operator import OperatorRequest
+    from daemon.safety import SafetyConfig, State
+    from controller.factory import ControllersConfig
+    from controller.trajectory import point_to_point
+
+    rig = CanRig(ARM, channel, TOLERANT_OPTIONS, TOLERANT_SIM)
+    config = LoopConfig(gc_freeze=False, overrun_fault_count=100000)
+    loop = ControlLoop(arm=ARM, driver=rig.driver, controllers=ControllersConfig(), loop=config,
+                       safety=SafetyConfig(), clock=RealClock(config.period_s), run_root=None)
+
+    def run_until(predicate, what, deadline_s=5.0):
+        end = time.monotonic() + deadline_s
+        while not predicate():
+            assert time.monotonic() < end, f"no {what}: state {loop.state.name}, {loop.status().faults}"
+            loop.run_cycle()
+
+    def request(kind, **kw):
+        fut = loop.submit(OperatorRequest(kind, source="test", **kw))
+        run_until(fut.done, f"answer to {kind}")
+        return fut.result()
+
+    try:
+        loop.open()
+        assert request("start").ok
+        run_until(lambda: loop.cycle_count > 20, "cycles")
+        rig.emulator.reboot()
+        run_until(lambda: loop.state is State.FAULT, "fault after the reboot")
+        assert rig.sim.enabled == (False, False, False)
+        reply = request("reset")
+        assert reply.ok and loop.state is State.DISABLED, reply.message
+        assert rig.sim.enabled == (False, False, False)    # a reset never starts motion
+        assert loop.status().homed == (False, False, False)
+        assert request("start").ok
+        q = loop.status().q
+        move = point_to_point(q, (q[0] + 0.1, q[1], q[2]), ARM.limits, name="after-reboot")
+        refused = request("run", trajectory=move, controller="pd")
+        assert not refused.ok and "not homed" in refused.message, refused.message
+    finally:
+        loop.close()
+        rig.close()
+
+
 # -- the node's logic without a bus ------------------------------------------------------------------
 def make_node(**sim_options):
     return CanDaqNode(SimArm(ARM, SimArmOptions(**sim_options)), node_id=3)
@@ -497,6 +612,22 @@ def test_node_watchdog_and_leaving_operational_power_off():
     assert node.sim.enabled[0]
     node.receive(*cc.Nmt(cc.NMT_STOP, 3).encode(), 0.11)
     assert node.sim.enabled == (False, False, False) and node.state == cc.STATE_STOPPED
+
+
+
+def test_node_reboot_restarts_counters_and_needs_nmt_start_again():
+    node = make_node()
+    node.tick(0.0)
+    node.receive(*cc.Nmt(cc.NMT_START, 3).encode(), 0.01)
+    node.sim.faults.jump(1, 5000)
+    assert node.sim.counts()[0] == 5000
+    assert frames(node.reboot(0.02)) == [(0x703, b"\x00")]
+    assert node.state == cc.STATE_PRE_OPERATIONAL and node.sim.enabled == (False, False, False)
+    assert node.receive(*cc.Sync(1).encode(), 0.03) == []      # no PDOs before NMT start
+    assert frames(node.receive(*cc.Nmt(cc.NMT_START, 3).encode(), 0.04)) == [(0x703, b"\x05")]
+    enc12 = cc.decode(*node.receive(*cc.Sync(2).encode(), 0.05)[0].encode())
+    assert abs(enc12.enc1) <= 1 and abs(enc12.enc2) < 50      # the counters restarted at 0
+    assert node.sim.enabled == (False, False, False)           # operational, outputs still off
 
 
 def test_node_rejects_bad_construction():

@@ -19,7 +19,9 @@ The node's rules:
   protocol says): every DAC frame feeds it; when it trips the outputs go to 0 V, disabled, and
   status bit 2 latches until a clear.
 - Faults: ``sim.faults.drop_replies`` drops SYNC replies, ``sim.faults.heartbeat_stopped`` silences
-  the heartbeat (a dead node); :class:`NodeFaults` adds a stale reply pair before each real one.
+  the heartbeat (a dead node); :class:`NodeFaults` adds a stale reply pair before each real one;
+  :meth:`CanDaqNode.reboot` (:meth:`EmulatorHandle.reboot` on a running thread) is a power cycle
+  of the node: counters at 0, latches gone, outputs off, boot-up heartbeat, pre-operational.
   SimArm's "amplifier" and "overcurrent" latches have no status bit in protocol version 1: the host
   sees them only as outputs disabled (status bit 0 clear).
 """
@@ -115,6 +117,18 @@ class CanDaqNode:
             self._dac(frame)
         return []
 
+    def reboot(self, now_s: float) -> list[cc.Message]:
+        """The node restarts (a power glitch, its own watchdog): outputs off, every counter back
+        to 0, its latches gone, state boot-up.  Returns the boot-up heartbeat (after which the
+        node is pre-operational and answers no SYNC until an NMT start)."""
+        self.sim.advance_to(now_s)
+        self.sim.set_enabled(False)
+        self.sim.command((0.0, 0.0, 0.0))
+        self.sim.zero([1, 2, 3])
+        self.sim.clear()
+        self.state = cc.STATE_BOOT_UP
+        return self._heartbeat(now_s)
+
     # -- internals ----------------------------------------------------------------------------------
     def _heartbeat(self, now_s: float) -> list[cc.Message]:
         self._next_heartbeat_s = now_s + cc.HEARTBEAT_PERIOD_S
@@ -180,6 +194,7 @@ class EmulatorHandle:
         self.error: BaseException | None = None
         self._bus = bus
         self._stop = threading.Event()
+        self._reboot = threading.Event()
         self._t0 = time.monotonic()
         self._thread = threading.Thread(target=self._run, name=f"can-daq-emulator-{channel}", daemon=True)
         self._thread.start()
@@ -187,6 +202,11 @@ class EmulatorHandle:
     @property
     def running(self) -> bool:
         return self._thread.is_alive()
+
+    def reboot(self) -> None:
+        """Ask the emulator thread to reboot the node (:meth:`CanDaqNode.reboot`) at its next
+        turn, within ``_POLL_S`` (thread-safe: the node's state belongs to that thread)."""
+        self._reboot.set()
 
     def stop(self) -> None:
         """Stop the thread and release the bus (safe to call twice)."""
@@ -204,6 +224,9 @@ class EmulatorHandle:
         try:
             while not self._stop.is_set():
                 now = time.monotonic() - self._t0
+                if self._reboot.is_set():
+                    self._reboot.clear()
+                    self._send(can, bus, node.reboot(now))
                 self._send(can, bus, node.tick(now))
                 msg = bus.recv(timeout=max(0.0, min(_POLL_S, node.next_due_s() - now)))
                 if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
