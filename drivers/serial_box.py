@@ -9,7 +9,12 @@ any partial frame); ``max_consecutive_misses`` misses in a row raise
 
 Per cycle: :meth:`ScorbotSerialDriver.read` is READ -> STATE; :meth:`~ScorbotSerialDriver.write`
 is ESTOP (when asked, and nothing else), ENABLE when the enable state changes (or the box lost
-it with no fault to explain why), then COMMAND with the duty.  ``u`` -> duty per mille:
+it with no fault to explain why, or an earlier ENABLE went unanswered), then COMMAND with the duty.
+
+Retries re-send a request whose reply only was lost; every request is harmless to repeat:
+READ, COMMAND, ENABLE, ESTOP and SET_WATCHDOG set levels; CLEAR clears only latches whose cause is
+gone and enables nothing; ZERO re-zeroes a few milliseconds later, moving the zero by the joint's
+motion in between (homing zeroes at the back-off speed: 0.02 rad/s x 2 x 3 ms, under one count).  ``u`` -> duty per mille:
 ``round(clamp_u(u) * duty_permille_per_u)`` limited to ``+-duty_limit_permille``.
 
 Deadlines use the monotonic wall clock, not the injected ``clock``: the box is real hardware and
@@ -102,7 +107,7 @@ class ScorbotSerialDriver(Driver):
         self._parser = wire.FrameParser()
         self._inbox: deque[wire.Message] = deque()
         self._seq = 0
-        self._enable_requested = False
+        self._enable_requested: bool | None = False   # None: unknown (an ENABLE went unanswered)
         self._last_state: wire.State | None = None
         self._stale_replies = 0
         o = self.options
@@ -200,6 +205,9 @@ class ScorbotSerialDriver(Driver):
             return
         want = bool(command.enable)
         if want != self._enable_requested or (want and self._box_lost_enable()):
+            # Unknown until the box answers: an ENABLE whose replies were all lost may have been
+            # applied, and the next safe write must then send ENABLE 0 (it kept the axes on).
+            self._enable_requested = None
             self._request(wire.Enable(wire.AXIS_MASK_ALL if want else 0), refusal_ok=True)
             self._enable_requested = want
         u = self.clamp_u(command.u) if want else (0.0, 0.0, 0.0)

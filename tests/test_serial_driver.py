@@ -241,6 +241,21 @@ def test_dropped_replies_raise_timeout_after_n_misses(rig):
     assert rig.sim.faults.drop_replies == 0
 
 
+
+def test_an_unanswered_enable_that_the_box_applied_is_undone_by_the_next_safe_write(rig):
+    """ENABLE reached the box but every reply was lost: the write raises, and the daemon's safe
+    write that follows must power the axes off (it sent only COMMAND 0, the axes stayed on)."""
+    d = rig.driver
+    rig.sim.faults.drop(3)
+    with pytest.raises(DriverTimeout, match="ENABLE"):
+        d.write(Command((0.0, 0.0, 0.0), True, False))
+    assert rig.sim.enabled == (True, True, True)
+    d.write(Command((0.0, 0.0, 0.0), False, False))
+    assert rig.sim.enabled == (False, False, False)
+    d.write(Command((0.1, 0.0, 0.0), True, False))     # and a later enable is sent again
+    assert rig.sim.enabled == (True, True, True)
+    d.write(Command((0.0, 0.0, 0.0), False, False))
+
 def test_a_stale_reply_is_discarded(rig):
     d = rig.driver
     d.read()
