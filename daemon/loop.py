@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import concurrent.futures
 import gc
-import math
 import queue
 import threading
 import time
@@ -46,19 +45,16 @@ from daemon.cycle_timing import CycleTiming
 from daemon.limits import LimitChain
 from daemon.measurement import Measurement
 from daemon.motion import BrakingProfile, HoldProfile, Profile, reference_at
-from daemon.operator import (REQUEST_KINDS, FaultRecord, OperatorReply, OperatorRequest, RunInfo,
-                             RunResult, StatusSnapshot)
+from daemon.operator import (REQUEST_KINDS, FaultRecord, OperatorReply, OperatorRequest,
+                             StatusSnapshot)
 from daemon.realtime import apply_realtime
+from daemon.sessions import ZERO3, Sessions
 from daemon.safety import FAULTS, LATCHED, POWERED, Event, SafetyConfig, SafetyMachine, State
 from daemon.telemetry import (PHASE_APPROACH, PHASE_HOLD, PHASE_HOMING, PHASE_STOPPING, PHASE_TRAJECTORY, Session,
                               TelemetryWriter)
 from drivers.base import SAFE_COMMAND, Command, Driver, Feedback
 
 Vec3 = tuple[float, float, float]
-_ZERO3: Vec3 = (0.0, 0.0, 0.0)
-_NAN3: Vec3 = (math.nan, math.nan, math.nan)
-_ZERO9 = (0.0,) * 9     # e, e2, s of a cycle without a law
-_ZERO18 = (0.0,) * 18   # U_A .. critic_error of a cycle without a law
 #: At shutdown, how long the loop waits for the telemetry writer [s], and how long close() then
 #: waits for its thread: together well inside the unit's TimeoutStopSec (20 s).
 SHUTDOWN_DRAIN_S = 10.0
@@ -143,13 +139,17 @@ class ControlLoop:
         self._finished = False
         self.realtime_warnings: list[str] = []
         self.writer_errors = self._writer.errors
+        self._sessions = Sessions(self._writer, {"seed": loop.seed, "period_s": self.h, "driver": driver.name,
+                                                 "model_param_scale": loop.model_param_scale,
+                                                 "config": self.config_snapshot},
+                                  keep=keep_telemetry, block_when_full=not clock.sleeps)
         self._cycle = 0
         self._opened = False
         self._measured = Measurement(arm=arm, safety=safety, model=self.model, driver=driver, period_s=self.h,
                                      velocity_filter_hz=loop.velocity_filter_hz, machine=self._machine,
                                      fault=self._fault,
                                      new_frame=self._holder.reset)   # forget the old frame's positions
-        self._u_written: Vec3 = _ZERO3
+        self._u_written: Vec3 = ZERO3
         self._estop_sent = False
         self._cycle_since_enable = 0
         # activity
@@ -162,16 +162,10 @@ class ControlLoop:
         self._t_traj0 = 0.0
         self._approach_end = 0.0
         self._payload = False
-        self._session: Session | None = None
-        self._ending: list[tuple[Session, dict[str, Any]]] = []
-        self._activity: tuple[str, str] | None = None
         self._pending_reset: _Pending | None = None
         self._end_reason = ""
-        self._last_result: RunResult | None = None
-        self._last_result_session: Session | None = None
-        self.last_session: Session | None = None
         self._gc_frozen = False
-        self._status = self._snapshot(None, _ZERO3, _ZERO3, _ZERO3, progress=0.0)
+        self._status = self._snapshot(None, ZERO3, ZERO3, ZERO3, progress=0.0)
 
     # Calibration by hand (tests): the measurement owns the offsets and homed flags.
     @property
@@ -191,6 +185,11 @@ class ControlLoop:
         self._measured.homed = homed
 
     # ------------------------------------------------------------------ public API
+    @property
+    def last_session(self) -> Session | None:
+        """The telemetry session of the last homing or run started (None: none or not recorded)."""
+        return self._sessions.last_session
+
     @property
     def cycle_count(self) -> int:
         """Cycles run so far (the service's systemd watchdog checks that it advances)."""
@@ -221,7 +220,7 @@ class ControlLoop:
         except (OSError, TimeoutError, ValueError):
             pass  # the link is gone; the device's own watchdog zeroes its outputs
         self._end_session("shutdown")
-        self._finish_ending()
+        self._sessions.finish_ending()
         self.driver.close()
         self._answer_queued(OperatorReply.refused("the daemon is shutting down"))  # nobody will take them
         self._writer.stop(WRITER_STOP_S)
@@ -254,9 +253,9 @@ class ControlLoop:
                 except ValueError as exc:
                     fut.set_result(OperatorReply.bad_request(str(exc)))
                     return fut
-                pending.session = self._begin_session(request.trajectory.name, name, pending.controller)
+                pending.session = self._sessions.begin(request.trajectory.name, name, pending.controller)
             elif request.kind == "home":
-                pending.session = self._begin_session("homing", "hold", self._holder)
+                pending.session = self._sessions.begin("homing", "hold", self._holder)
         except OSError as exc:
             fut.set_result(OperatorReply.internal(f"cannot create the run directory: {exc}"))
             return fut
@@ -346,8 +345,12 @@ class ControlLoop:
         if self._cycle % 64 == 1:
             self._timing.refresh()
         self._publish(out, now)
-        self._record(now, ref, out, u_ctrl, u, tick, exec_s)
-        self._finish_ending()
+        self._sessions.record(now=now, q=self._measured.q, qd=self._measured.qd, ref=ref, out=out, u_ctrl=u_ctrl,
+                              u_written=self._u_written, lateness_s=tick.lateness_s, exec_s=exec_s, cycle=self._cycle,
+                              state=self._machine.state, phase=self._phase,
+                              tracker=self._tracker if self._phase == PHASE_TRAJECTORY else None,
+                              payload=self._payload)
+        self._sessions.finish_ending()
         if shutting_down:
             if not self._writer.drain(SHUTDOWN_DRAIN_S):
                 self._writer.report_unwritten(f"shutdown waited {SHUTDOWN_DRAIN_S:g} s")
@@ -554,7 +557,7 @@ class ControlLoop:
         for _ in range(4):
             state = self._machine.state
             if state not in POWERED or self._measured.fb is None:
-                return None, None, _ZERO3, _ZERO3
+                return None, None, ZERO3, ZERO3
             try:
                 ref, out = self._law(state, now)
             except _StateChanged:
@@ -584,7 +587,7 @@ class ControlLoop:
                 if self._machine.state is not state:
                     continue
             return out, ref, u_ctrl, lim.u  # type: ignore[return-value]
-        return None, None, _ZERO3, _ZERO3
+        return None, None, ZERO3, ZERO3
 
     def _law(self, state: State, now: float) -> tuple[Reference, ControlOutput]:
         if state is State.HOMING and self._homing is not None:
@@ -669,14 +672,14 @@ class ControlLoop:
         st = self._machine.state
         if st is State.ESTOP and not self._estop_sent:
             self._estop_sent = True
-            return Command(_ZERO3, False, True)
+            return Command(ZERO3, False, True)
         if st in POWERED:
             self._cycle_since_enable += 1
             return Command(u, True, False)
         return SAFE_COMMAND
 
     def _write(self, command: Command, now: float) -> None:
-        self._u_written = _floats3(command.u) if command.enable else _ZERO3
+        self._u_written = _floats3(command.u) if command.enable else ZERO3
         try:
             self.driver.write(command)
         except (OSError, TimeoutError, ValueError) as exc:
@@ -691,46 +694,28 @@ class ControlLoop:
             self._fault("driver_io", f"{where}: {type(exc).__name__}: {exc}", now)
 
     def _write_safe(self) -> None:
-        self._u_written = _ZERO3
+        self._u_written = ZERO3
         try:
             self.driver.write(SAFE_COMMAND)
         except (OSError, TimeoutError, ValueError):
             pass  # the device's own watchdog zeroes its outputs when the host goes quiet
 
     # ------------------------------------------------------------------ sessions (telemetry)
-    def _begin_session(self, trajectory: str, controller: str, ctrl: TrackingController) -> Session:
-        header = {"seed": self.config.seed, "period_s": self.h, "driver": self.driver.name,
-                  "model_param_scale": self.config.model_param_scale, "config": self.config_snapshot}
-        return self._writer.begin(trajectory, controller, header, k=ctrl.n_networks, m=len(ctrl.weight_trace()),
-                                  keep=self.keep_telemetry, block_when_full=not self.clock.sleeps)
-
     def _start_session(self, session: Session | None, trajectory: str, controller: str) -> None:
         self._end_session("superseded")
-        self._session = session
-        self._activity = (trajectory, controller)
+        self._sessions.start(session, trajectory, controller)
         self._end_reason = ""
-        self.last_session = session
 
     def _end_session(self, reason: str) -> None:
-        if self._activity is None:
+        if not self._sessions.end(reason, self._machine.faults, self._cycle):
             return
-        trajectory, controller = self._activity
-        session = self._session
-        faults = [f.to_dict() for f in self._machine.faults]
-        if session is not None:
-            # Finished after this cycle's record (the cycle that ended the activity is in it).
-            self._ending.append((session, {"end_reason": reason, "faults": faults, "end_cycle": self._cycle,
-                                           "trajectory": trajectory, "controller": controller}))
-        self._last_result = RunResult(trajectory, controller, reason, {}, session.records if session else 0,
-                                      str(session.run_dir) if session and session.run_dir else None)
-        self._last_result_session = session
         if self._payload:
             self._set_payload(False)
-        self._session, self._activity = None, None
+        self._sessions.clear()
         self._trajectory = self._tracker = None
         self._end_reason = ""
 
-    # ------------------------------------------------------------------ publish and record
+    # ------------------------------------------------------------------ publish
     def _progress(self, now: float) -> float:
         if self._homing is not None:
             return self._homing._progress()
@@ -739,17 +724,8 @@ class ControlLoop:
         return 0.0
 
     def _snapshot(self, out: ControlOutput | None, e: Vec3, s: Vec3, u: Vec3, progress: float) -> StatusSnapshot:
-        run = None
-        if self._activity is not None:
-            session = self._session
-            run = RunInfo(self._activity[0], self._activity[1], progress,
-                          str(session.run_dir) if session and session.run_dir else None)
-        res = self._last_result
-        sess = self._last_result_session
-        if res is not None and sess is not None and sess.result is not None and not res.indices:
-            idx = sess.result.get("indices") or {}
-            res = RunResult(res.trajectory, res.controller, res.end_reason, dict(idx), sess.records, res.run_dir)
-            self._last_result, self._last_result_session = res, None
+        run = self._sessions.run_info(progress)
+        res = self._sessions.last_result()
         return StatusSnapshot.of(
             state=self._machine.state.name, cycle=self._cycle, time_s=self.clock.now() if self._opened else 0.0,
             homed=tuple(self._measured.homed), faults=tuple(self._machine.faults),  # type: ignore[arg-type]
@@ -758,72 +734,10 @@ class ControlLoop:
 
     def _publish(self, out: ControlOutput | None, now: float) -> None:
         if out is None:
-            e = s = _ZERO3
+            e = s = ZERO3
         else:
             e, s = _floats3(out.e), _floats3(out.s)
         self._status = self._snapshot(out, e, s, self._u_written, self._progress(now))
-
-    def _finish_ending(self) -> None:
-        while self._ending:
-            session, result = self._ending.pop(0)
-            session.finish(result)
-
-    def _record(self, now: float, ref: Reference | None, out: ControlOutput | None, u_ctrl: Vec3, u: Vec3,
-                tick: Tick, exec_s: float) -> None:
-        session = self._session if self._session is not None else (self._ending[-1][0] if self._ending else None)
-        if session is None:
-            return
-        slot = session.row()
-        if slot is None:
-            return
-        b, i = slot
-        # The float fields in ROW_FIELDS order (daemon/telemetry.py), one assignment for all.
-        row = [now]
-        row.extend(self._measured.q)
-        row.extend(self._measured.qd)
-        if ref is not None:
-            row.extend(ref.q)
-            row.extend(ref.qd)
-            row.extend(ref.qdd)
-        else:
-            row.extend(self._measured.q)
-            row.extend(_ZERO3)
-            row.extend(_ZERO3)
-        if out is not None:
-            row.extend(out.e)
-            row.extend(out.e2)
-            row.extend(out.s)
-        else:
-            row.extend(_ZERO9)
-        row.extend(u_ctrl)
-        row.extend(self._u_written)
-        if out is not None:
-            row.extend(out.U_A)
-            row.extend(out.U_PD)
-            row.extend(out.U_S)
-            row.extend(out.U_D)
-            row.extend(out.actor_error)
-            row.extend(out.critic_error)
-        else:
-            row.extend(_ZERO18)
-        row.append(tick.lateness_s)
-        row.append(exec_s)
-        b.rows[i] = row
-        b["cycle"][i] = self._cycle
-        b["state"][i] = int(self._machine.state)
-        b["phase"][i] = self._phase if self._machine.state in POWERED else PHASE_HOLD
-        if out is not None:
-            b["iterations"][i] = out.iterations
-            if session.k and len(out.weight_norms) == session.k:
-                b["weight_norms"][i] = out.weight_norms
-        else:
-            b["iterations"][i] = 0
-        if session.m:
-            tracker = self._tracker
-            if tracker is not None and self._phase == PHASE_TRAJECTORY:
-                b["weights"][i] = tracker.weight_trace()
-        b["load"][i] = self._payload
-        session.commit()
 
     # ------------------------------------------------------------------ GC
     def _update_gc(self) -> None:

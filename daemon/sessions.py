@@ -1,0 +1,168 @@
+"""The loop's telemetry sessions: one per activity (a homing or a run), its result, its records.
+
+:class:`Sessions` owns the activity being recorded (trajectory and controller names), its
+:class:`~daemon.telemetry.Session`, the sessions that ended this cycle (finished only after the
+cycle's record: the cycle that ended an activity is in it) and the result of the last activity
+for the status.  :meth:`Sessions.record` writes one cycle's row into the preallocated buffers;
+nothing here waits on the disk (the writer thread does).
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+from controller.base import ControlOutput, Reference, TrackingController
+from daemon.operator import FaultRecord, RunInfo, RunResult
+from daemon.safety import POWERED, State
+from daemon.telemetry import PHASE_HOLD, Session, TelemetryWriter
+
+Vec3 = tuple[float, float, float]
+ZERO3: Vec3 = (0.0, 0.0, 0.0)
+_ZERO9 = (0.0,) * 9     # e, e2, s of a cycle without a law
+_ZERO18 = (0.0,) * 18   # U_A .. critic_error of a cycle without a law
+
+
+class Sessions:
+    """Telemetry sessions of the loop's activities.
+
+    Args:
+        writer: the telemetry writer (started and stopped by the loop).
+        header: what every run's header.json holds beside the writer's own fields.
+        keep: also keep every session's records in memory (``last_session``).
+        block_when_full: a full buffer pool waits for the writer (simulated clock) instead of
+            losing the record (real clock: the cycle never waits on the disk).
+
+    Attributes:
+        last_session: the session of the last activity started (None: none or not recorded).
+    """
+
+    def __init__(self, writer: TelemetryWriter, header: dict[str, Any], *, keep: bool, block_when_full: bool) -> None:
+        self._writer = writer
+        self._header = header
+        self._keep = keep
+        self._block_when_full = block_when_full
+        self._session: Session | None = None
+        self._ending: list[tuple[Session, dict[str, Any]]] = []
+        self._activity: tuple[str, str] | None = None
+        self._last_result: RunResult | None = None
+        self._last_result_session: Session | None = None
+        self.last_session: Session | None = None
+
+    def begin(self, trajectory: str, controller: str, ctrl: TrackingController) -> Session:
+        """A new session for a request (caller's thread: creates the run directory).
+
+        Raises:
+            OSError: the run directory cannot be created or written.
+        """
+        return self._writer.begin(trajectory, controller, self._header, k=ctrl.n_networks, m=len(ctrl.weight_trace()),
+                                  keep=self._keep, block_when_full=self._block_when_full)
+
+    def start(self, session: Session | None, trajectory: str, controller: str) -> None:
+        """The activity (trajectory, controller) begins, recorded into ``session``."""
+        self._session = session
+        self._activity = (trajectory, controller)
+        self.last_session = session
+
+    def end(self, reason: str, faults: Sequence[FaultRecord], cycle: int) -> bool:
+        """The activity ended (``reason``): its result is kept and its session finished after this
+        cycle's record.  False when no activity was going on.  :meth:`clear` follows."""
+        if self._activity is None:
+            return False
+        trajectory, controller = self._activity
+        session = self._session
+        if session is not None:
+            self._ending.append((session, {"end_reason": reason, "faults": [f.to_dict() for f in faults],
+                                           "end_cycle": cycle, "trajectory": trajectory, "controller": controller}))
+        self._last_result = RunResult(trajectory, controller, reason, {}, session.records if session else 0,
+                                      str(session.run_dir) if session and session.run_dir else None)
+        self._last_result_session = session
+        return True
+
+    def clear(self) -> None:
+        """No activity any more (after :meth:`end`)."""
+        self._session, self._activity = None, None
+
+    def finish_ending(self) -> None:
+        """Finish the sessions that ended (after the cycle's record)."""
+        while self._ending:
+            session, result = self._ending.pop(0)
+            session.finish(result)
+
+    def run_info(self, progress: float) -> RunInfo | None:
+        """The running activity for the status (None: none)."""
+        if self._activity is None:
+            return None
+        session = self._session
+        return RunInfo(self._activity[0], self._activity[1], progress,
+                       str(session.run_dir) if session and session.run_dir else None)
+
+    def last_result(self) -> RunResult | None:
+        """The last activity's result, with its indices once the writer has computed them."""
+        res = self._last_result
+        sess = self._last_result_session
+        if res is not None and sess is not None and sess.result is not None and not res.indices:
+            idx = sess.result.get("indices") or {}
+            res = RunResult(res.trajectory, res.controller, res.end_reason, dict(idx), sess.records, res.run_dir)
+            self._last_result, self._last_result_session = res, None
+        return res
+
+    def record(self, *, now: float, q: Any, qd: Any, ref: Reference | None, out: ControlOutput | None,
+               u_ctrl: Vec3, u_written: Vec3, lateness_s: float, exec_s: float, cycle: int, state: State,
+               phase: int, tracker: TrackingController | None, payload: bool) -> None:
+        """One cycle's record into the current session (or the one that ended this cycle).
+
+        ``q``, ``qd``: measured [rad], [rad/s]; ``u_ctrl``: the law's output, ``u_written``: what
+        was written [N m]; ``tracker``: its weights are recorded (trajectory phase only).
+        """
+        session = self._session if self._session is not None else (self._ending[-1][0] if self._ending else None)
+        if session is None:
+            return
+        slot = session.row()
+        if slot is None:
+            return
+        b, i = slot
+        # The float fields in ROW_FIELDS order (daemon/telemetry.py), one assignment for all.
+        row = [now]
+        row.extend(q)
+        row.extend(qd)
+        if ref is not None:
+            row.extend(ref.q)
+            row.extend(ref.qd)
+            row.extend(ref.qdd)
+        else:
+            row.extend(q)
+            row.extend(ZERO3)
+            row.extend(ZERO3)
+        if out is not None:
+            row.extend(out.e)
+            row.extend(out.e2)
+            row.extend(out.s)
+        else:
+            row.extend(_ZERO9)
+        row.extend(u_ctrl)
+        row.extend(u_written)
+        if out is not None:
+            row.extend(out.U_A)
+            row.extend(out.U_PD)
+            row.extend(out.U_S)
+            row.extend(out.U_D)
+            row.extend(out.actor_error)
+            row.extend(out.critic_error)
+        else:
+            row.extend(_ZERO18)
+        row.append(lateness_s)
+        row.append(exec_s)
+        b.rows[i] = row
+        b["cycle"][i] = cycle
+        b["state"][i] = int(state)
+        b["phase"][i] = phase if state in POWERED else PHASE_HOLD
+        if out is not None:
+            b["iterations"][i] = out.iterations
+            if session.k and len(out.weight_norms) == session.k:
+                b["weight_norms"][i] = out.weight_norms
+        else:
+            b["iterations"][i] = 0
+        if session.m and tracker is not None:
+            b["weights"][i] = tracker.weight_trace()
+        b["load"][i] = payload
+        session.commit()
