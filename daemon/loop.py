@@ -21,8 +21,6 @@ tracking controller (built fresh, zero weights) runs the trajectory itself (phas
 from __future__ import annotations
 
 import concurrent.futures
-import gc
-import queue
 import threading
 import time
 from collections.abc import Callable
@@ -40,21 +38,22 @@ from controller.delay_compensation import DelayCompensated
 from controller.factory import ControllersConfig, make_controller, make_hold_controller
 from controller.trajectory import Trajectory, point_to_point
 from daemon.clock import Clock, Tick
-from daemon.homing import HomingSequence
 from daemon.cycle_timing import CycleTiming
+from daemon.gc_guard import GcGuard
+from daemon.homing import HomingSequence
 from daemon.limits import LimitChain
 from daemon.measurement import Measurement
 from daemon.motion import BrakingProfile, HoldProfile, Profile, reference_at
 from daemon.operator import (REQUEST_KINDS, FaultRecord, OperatorReply, OperatorRequest,
                              StatusSnapshot)
 from daemon.realtime import apply_realtime
-from daemon.sessions import ZERO3, Sessions
+from daemon.request_queue import PendingRequest, Replies, RequestQueue, resolve
 from daemon.safety import FAULTS, LATCHED, POWERED, Event, SafetyConfig, SafetyMachine, State
+from daemon.sessions import ZERO3, Sessions
 from daemon.telemetry import (PHASE_APPROACH, PHASE_HOLD, PHASE_HOMING, PHASE_STOPPING, PHASE_TRAJECTORY, Session,
                               TelemetryWriter)
-from drivers.base import SAFE_COMMAND, Command, Driver, Feedback
+from drivers.base import SAFE_COMMAND, Command, Driver, Feedback, Vec3
 
-Vec3 = tuple[float, float, float]
 #: At shutdown, how long the loop waits for the telemetry writer [s], and how long close() then
 #: waits for its thread: together well inside the unit's TimeoutStopSec (20 s).
 SHUTDOWN_DRAIN_S = 10.0
@@ -91,14 +90,6 @@ class LoopConfig:
                                             "(controller/delay_compensation.py); 0: none")
 
 
-@dataclass
-class _Pending:
-    request: OperatorRequest
-    future: concurrent.futures.Future
-    controller: TrackingController | None = None
-    session: Session | None = None
-
-
 class ControlLoop:
     """The daemon's control loop.  See the module docstring; the API is docs/architecture.md's.
 
@@ -132,8 +123,9 @@ class ControlLoop:
                                             not driver.measures_velocity)
         self._limits = LimitChain(arm.limits, safety, driver.u_limit)
         self._machine = SafetyMachine()
+        self._gc = GcGuard(loop.gc_freeze)
         self._writer = TelemetryWriter(run_root, loop.telemetry_chunk_cycles, loop.telemetry_buffer_cycles)
-        self._requests: queue.SimpleQueue[_Pending] = queue.SimpleQueue()
+        self._requests = RequestQueue(self._writer)
         self._timing = CycleTiming(loop.stats_window_cycles)
         self._shutdown = threading.Event()
         self._finished = False
@@ -162,9 +154,8 @@ class ControlLoop:
         self._t_traj0 = 0.0
         self._approach_end = 0.0
         self._payload = False
-        self._pending_reset: _Pending | None = None
+        self._pending_reset: PendingRequest | None = None
         self._end_reason = ""
-        self._gc_frozen = False
         self._status = self._snapshot(None, ZERO3, ZERO3, ZERO3, progress=0.0)
 
     # Calibration by hand (tests): the measurement owns the offsets and homed flags.
@@ -222,9 +213,9 @@ class ControlLoop:
         self._end_session("shutdown")
         self._sessions.finish_ending()
         self.driver.close()
-        self._answer_queued(OperatorReply.refused("the daemon is shutting down"))  # nobody will take them
+        self._requests.answer_all(OperatorReply.refused("the daemon is shutting down"))  # nobody will take them
         self._writer.stop(WRITER_STOP_S)
-        self._release_gc()
+        self._gc.release()
         self._opened = False
 
     def submit(self, request: OperatorRequest) -> concurrent.futures.Future:
@@ -232,7 +223,7 @@ class ControlLoop:
         prepared here, in the caller's thread: the tracking controller is built and the run
         directory created.  Bad requests are answered at once with code "bad_request"."""
         fut: concurrent.futures.Future = concurrent.futures.Future()
-        pending = _Pending(request, fut)
+        pending = PendingRequest(request, fut)
         if request.kind not in REQUEST_KINDS:
             fut.set_result(OperatorReply.bad_request(f"unknown request kind {request.kind!r}; "
                                                      f"one of {', '.join(REQUEST_KINDS)}"))
@@ -303,13 +294,13 @@ class ControlLoop:
         t_start = time.perf_counter()
         now = self.clock.now()
         self._cycle += 1
-        replies: list[tuple[_Pending, OperatorReply]] = []
+        replies: Replies = []
         try:
             self._cycle_body(tick, t_start, now, replies)
         except Exception as exc:  # noqa: BLE001 - the last line of defence: power off, keep cycling
             self._internal_fault(exc, now, replies)
 
-    def _internal_fault(self, exc: Exception, now: float, replies: list[tuple[_Pending, OperatorReply]]) -> None:
+    def _internal_fault(self, exc: Exception, now: float, replies: Replies) -> None:
         """Zero the outputs first, then latch "internal", answer this cycle's requests, publish."""
         self._write_safe()
         cause = f"internal: {type(exc).__name__}: {exc}"
@@ -319,23 +310,23 @@ class ControlLoop:
         finally:
             failed = OperatorReply.internal(f"the control cycle failed ({cause}); outputs are off")
             for p, _ in replies:
-                self._resolve(p, failed)
-            self._answer_queued(failed)      # the next cycle may fail the same way: nobody waits for it
+                resolve(p, failed)
+            self._requests.answer_all(failed)      # the next cycle may fail the same way: nobody waits for it
 
-    def _cycle_body(self, tick: Tick, t_start: float, now: float, replies: list[tuple[_Pending, OperatorReply]]) -> None:
+    def _cycle_body(self, tick: Tick, t_start: float, now: float, replies: Replies) -> None:
         self._measured.read(now, self._u_written)
         self._checks(now)
         if self._pending_reset is not None:
             replies.append((self._pending_reset, self._finish_reset(now)))
             self._pending_reset = None
-        self._take_requests(now, replies)
+        self._requests.take(self._handle, now, replies)
         if self._shutdown.is_set():
             self._shutdown_step(now)
         self._check_overruns(now, tick)      # before the law: a stop brakes from this cycle on
         out, ref, u_ctrl, u = self._control(now)
         command = self._command(u)
         for p, reply in replies:
-            self._resolve(p, reply)
+            resolve(p, reply)
         self._write(command, now)
         shutting_down = self._shutdown.is_set() and self._machine.state not in POWERED
         if shutting_down:
@@ -355,7 +346,7 @@ class ControlLoop:
             if not self._writer.drain(SHUTDOWN_DRAIN_S):
                 self._writer.report_unwritten(f"shutdown waited {SHUTDOWN_DRAIN_S:g} s")
             self._finished = True
-        self._update_gc()
+        self._gc.update(self._machine.state in POWERED)
 
     # ------------------------------------------------------------------ read and checks
     def _checks(self, now: float) -> None:
@@ -431,42 +422,7 @@ class ControlLoop:
             self._enter_stopping(now)
 
     # ------------------------------------------------------------------ requests
-    def _answer_queued(self, reply: OperatorReply) -> None:
-        """Answer every queued request with ``reply`` without acting on it; their run directories go."""
-        while True:
-            try:
-                p = self._requests.get_nowait()
-            except queue.Empty:
-                return
-            if p.session is not None:
-                self._writer.discard(p.session)
-            self._resolve(p, reply)
-
-    def _take_requests(self, now: float, replies: list[tuple[_Pending, OperatorReply]]) -> None:
-        if self._requests.empty():   # the usual cycle; a request queued just now is taken next cycle
-            return
-        while True:
-            try:
-                p = self._requests.get_nowait()
-            except queue.Empty:
-                return
-            if not p.future.set_running_or_notify_cancel():
-                # The server cancelled it (its reply timed out; the client was told it will not
-                # run): skip it, and its run directory goes.
-                if p.session is not None:
-                    self._writer.discard(p.session)
-                continue
-            try:
-                reply = self._handle(p, now)
-            except Exception as exc:  # a bug must not stop the loop: answer and keep the arm safe
-                reply = OperatorReply.internal(f"{type(exc).__name__}: {exc}")
-            if reply is None:
-                continue                 # answered in a later cycle (reset)
-            if not reply.ok and p.session is not None:
-                self._writer.discard(p.session)
-            replies.append((p, reply))
-
-    def _handle(self, p: _Pending, now: float) -> OperatorReply | None:
+    def _handle(self, p: PendingRequest, now: float) -> OperatorReply | None:
         kind = p.request.kind
         m = self._machine
         if kind == "reset":
@@ -536,10 +492,6 @@ class ControlLoop:
         self._phase = PHASE_HOLD
         return OperatorReply.success(f"{tr.before.name} -> DISABLED; run scorbotctl start to power on",
                                      state="DISABLED")
-
-    def _resolve(self, p: _Pending, reply: OperatorReply) -> None:
-        if not p.future.done():
-            p.future.set_result(reply)
 
     def _shutdown_step(self, now: float) -> None:
         st = self._machine.state
@@ -738,27 +690,6 @@ class ControlLoop:
         else:
             e, s = _floats3(out.e), _floats3(out.s)
         self._status = self._snapshot(out, e, s, self._u_written, self._progress(now))
-
-    # ------------------------------------------------------------------ GC
-    def _update_gc(self) -> None:
-        if not self.config.gc_freeze:
-            return
-        powered = self._machine.state in POWERED
-        if powered and not self._gc_frozen:
-            # No collect here: a full collection can take longer than the device watchdog.
-            # Collections happen while DISABLED, where nothing moves.
-            gc.freeze()
-            gc.disable()
-            self._gc_frozen = True
-        elif not powered and self._gc_frozen:
-            self._release_gc()
-            gc.collect()   # nothing moves now: a long cycle is harmless
-
-    def _release_gc(self) -> None:
-        if self._gc_frozen:
-            gc.unfreeze()
-            gc.enable()
-            self._gc_frozen = False
 
 
 class _StateChanged(ControllerError):

@@ -22,9 +22,8 @@ from controller import plant_model
 from controller.arm import ArmConfig
 from daemon.safety import POWERED, SafetyConfig, SafetyMachine
 from daemon.velocity import VelocityEstimator
-from drivers.base import Driver, Feedback
+from drivers.base import Driver, Feedback, Vec3
 
-Vec3 = tuple[float, float, float]
 #: fault(kind, cause, now_s, joint or None): latch a fault (daemon/safety.py's FAULTS kinds).
 FaultSink = Callable[..., None]
 

@@ -15,8 +15,8 @@ from controller.base import ControlOutput, Reference, TrackingController
 from daemon.operator import FaultRecord, RunInfo, RunResult
 from daemon.safety import POWERED, State
 from daemon.telemetry import PHASE_HOLD, Session, TelemetryWriter
+from drivers.base import Vec3
 
-Vec3 = tuple[float, float, float]
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
 _ZERO9 = (0.0,) * 9     # e, e2, s of a cycle without a law
 _ZERO18 = (0.0,) * 18   # U_A .. critic_error of a cycle without a law
