@@ -324,6 +324,10 @@ class ControlLoop:
             self._shutdown_step(now)
         self._check_overruns(now, tick)      # before the law: a stop brakes from this cycle on
         out, ref, u_ctrl, u = self._control(now)
+        if out is None and self._machine.state in POWERED:
+            # The last line: a powered cycle never ends without a law's output (enabled with
+            # u = 0 the arm falls: no gravity feed-forward, no law).
+            self._fault("internal", f"internal: no law output in state {self._machine.state.name}", now)
         command = self._command(u)
         for p, reply in replies:
             resolve(p, reply)

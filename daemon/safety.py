@@ -20,13 +20,15 @@ Rules (enforced here, tested by hypothesis over random event sequences):
 - ENABLED is always entered holding the *measured* pose (the loop captures it on entry);
 - a category-0 fault powers off in the same cycle; a category-1 fault stops along the braking
   profile and then powers off (a second, different category-1 fault while stopping powers off at
-  once; a repeat of the kind and joint being braked for is not a new fault);
+  once; a repeat of a soft-limit breach or of overruns being braked for is not a new fault, any
+  other repeat means the braking law itself failed: "controlled stop failed", power off);
   category 2 (operator stop, finished or stale trajectory) stops and keeps holding.
 
 See docs/safety.md for the table in prose and every fault with its category.
 """
 from __future__ import annotations
 
+import dataclasses
 import enum
 import math
 from dataclasses import dataclass, field
@@ -53,6 +55,12 @@ class State(enum.IntEnum):
 POWERED = frozenset({State.ENABLED, State.HOMING, State.RUNNING, State.STOPPING})
 #: Latched states: only RESET leaves them.
 LATCHED = frozenset({State.FAULT, State.ESTOP})
+#: Fault kinds expected to persist while braking for them: a joint beyond its soft limit is still
+#: beyond it (and moving outward) in the first braking cycles, a loaded machine is still late.
+#: Any other kind repeating while STOPPING means the braking law itself failed.
+PERSIST_WHILE_BRAKING = frozenset({"soft_limit", "overruns"})
+#: The cause prefix of a repeat that made the controlled stop fail.
+STOP_FAILED = "controlled stop failed: "
 
 
 class Event(enum.Enum):
@@ -264,18 +272,28 @@ class SafetyMachine:
 
     def is_repeat(self, kind: str, joint: int | None) -> bool:
         """True when a fault of ``kind`` on ``joint`` is already being acted on: latched (FAULT,
-        ESTOP) or being braked for (STOPPING).  A repeat is not a new fault: the soft-limit breach
-        that started a stop is still there in the braking cycles and must not power off at once."""
+        ESTOP), or being braked for (STOPPING) and of a kind in :data:`PERSIST_WHILE_BRAKING`.
+        A repeat is not a new fault: the soft-limit breach that started a stop is still there in
+        the braking cycles and must not power off at once."""
+        if self.state is State.STOPPING and kind not in PERSIST_WHILE_BRAKING:
+            return False
         if self.state not in LATCHED and self.state is not State.STOPPING:
             return False
+        return self._latched(kind, joint)
+
+    def _latched(self, kind: str, joint: int | None) -> bool:
         return any(f.kind == kind and f.joint == joint for f in self.faults)
 
     def latch(self, record: FaultRecord) -> Transition:
         """Record a fault and apply its category's event (ESTOP for the e-stop kinds).  A repeat
-        (:meth:`is_repeat`) changes nothing and is reported as not accepted."""
+        (:meth:`is_repeat`) changes nothing and is reported as not accepted.  The same kind and
+        joint again while braking for it (not a repeat: the braking law failed) is recorded with
+        the cause prefixed :data:`STOP_FAILED`; as a second category-1 fault it powers off."""
         if self.is_repeat(record.kind, record.joint):
             return Transition(False, self.state, self.state, f"{record.kind} already latched")
-        if not any(f.kind == record.kind and f.joint == record.joint for f in self.faults):
+        if self.state is State.STOPPING and self._latched(record.kind, record.joint):
+            self.faults.append(dataclasses.replace(record, cause=STOP_FAILED + record.cause))
+        elif not self._latched(record.kind, record.joint):
             self.faults.append(record)
         if record.kind in ("estop_input", "operator_estop"):
             return self.handle(Event.ESTOP, reason=record.cause)
@@ -300,5 +318,5 @@ class SafetyMachine:
         return f"state {st.name}: {event.value} is not allowed"
 
 
-__all__ = ["State", "Event", "TRANSITIONS", "POWERED", "LATCHED", "FAULTS", "FaultSpec", "SafetyConfig",
+__all__ = ["State", "Event", "TRANSITIONS", "POWERED", "LATCHED", "PERSIST_WHILE_BRAKING", "STOP_FAILED", "FAULTS", "FaultSpec", "SafetyConfig",
            "SafetyMachine", "Transition"]

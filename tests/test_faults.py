@@ -212,18 +212,25 @@ def test_nonfinite_output_is_category0_and_zero_is_written(rig):
     _recover(rig)
 
 
-def test_controller_divergence_is_a_category1_stop(rig):
-    from controller.base import ControllerDiverged
+class _Diverging(_NaNController):
+    """Stands in for a tracking controller whose weights diverged."""
 
-    class Diverging(_NaNController):
-        def step(self, q, qd, ref, h):
-            raise ControllerDiverged("actor weights joint 2", 1e9, 100.0)
+    def step(self, q, qd, ref, h):
+        from controller.base import ControllerDiverged
 
+        raise ControllerDiverged("actor weights joint 2", 1e9, 100.0)
+
+
+def _braking_for_a_divergence(rig: DaemonRig) -> None:
     _running(rig)
-    rig.loop._tracker = Diverging(rig.loop._tracker)
+    rig.loop._tracker = _Diverging(rig.loop._tracker)
     rig.cycles(1)
     assert rig.state is State.STOPPING
     assert _latched_kinds(rig) == {"controller_diverged"}
+
+
+def test_controller_divergence_is_a_category1_stop(rig):
+    _braking_for_a_divergence(rig)
     assert np.all(np.isfinite(rig.applied()))
     rig.run_until(lambda: rig.state is State.FAULT, 300)
     _recover(rig)
@@ -438,3 +445,92 @@ def test_an_exception_anywhere_in_the_cycle_powers_off_and_answers_the_cycles_re
     assert rig.loop.status().state == "FAULT"
     rig.cycles(3)                                    # the loop goes on cycling, outputs off
     assert rig.sim.enabled == (False, False, False)
+
+
+def _braking_for_following_error_of_joint_2() -> DaemonRig:
+    """Joint 2 lags past a tight following-error limit on a fast move: a category-1 stop, braking
+    slowly (a long profile), the stop's fault following_error on joint 2."""
+    from daemon.safety import SafetyConfig
+
+    rig = DaemonRig(safety=SafetyConfig(following_error_floor_rad=(0.3, 0.02, 0.3), following_error_gain_s=(0.0, 0.0, 0.0),
+                                        encoder_freeze_s=5.0, stop_deceleration_fraction=0.05))
+    assert rig.request("start").ok
+    assert rig.request("run", trajectory=short_move(rig, delta=(0.0, 0.6, 0.0)), controller="pd").ok
+    rig.run_until(lambda: rig.state is State.STOPPING, 800)
+    assert [(f.kind, f.joint) for f in rig.loop.status().faults] == [("following_error", 2)]
+    return rig
+
+
+def _cycles_powered_without_a_law(rig: DaemonRig, limit: int) -> tuple[int, int]:
+    """Run while STOPPING (at most ``limit`` cycles): (cycles run, cycles the device was enabled
+    with u = 0, which no law gives an arm under gravity)."""
+    n = dead = 0
+    while rig.state is State.STOPPING and n < limit:
+        rig.cycles(1)
+        n += 1
+        if rig.state is State.STOPPING and rig.sim.enabled[0] and not np.any(rig.applied()):
+            dead += 1
+    return n, dead
+
+
+def test_a_braking_law_that_keeps_failing_the_same_way_powers_off_instead_of_driving_zero():
+    rig = _braking_for_following_error_of_joint_2()
+    try:
+        rig.sim.faults.stall(2)            # jammed: joint 2 cannot follow the braking profile either
+        n, dead = _cycles_powered_without_a_law(rig, 400)
+        assert dead == 0
+        assert rig.state is State.FAULT and n <= 20, n
+        assert rig.applied().tolist() == [0.0, 0.0, 0.0] and rig.sim.enabled == (False, False, False)
+        first, second = rig.loop.status().faults
+        assert (second.kind, second.joint, second.category) == ("following_error", 2, 1)
+        assert second.cause.startswith("controlled stop failed: joint 2") and second.cycle > first.cycle
+    finally:
+        rig.close()
+
+
+def test_a_hold_law_that_raises_while_braking_for_a_divergence_powers_off(rig):
+    from controller.base import ControllerError
+
+    _braking_for_a_divergence(rig)
+
+    def failing_hold(q, qd, ref, h):
+        raise ControllerError("hold law: singular model")
+
+    rig.loop._holder.step = failing_hold
+    rig.cycles(1)
+    assert rig.state is State.FAULT
+    assert rig.applied().tolist() == [0.0, 0.0, 0.0] and rig.sim.enabled == (False, False, False)
+    assert rig.loop.status().faults[-1].cause == "controlled stop failed: hold law: singular model"
+
+
+def test_a_powered_cycle_without_a_law_output_writes_the_safe_command_and_latches(rig):
+    from daemon import loop as loop_module
+
+    _running(rig)
+
+    def law_never_settles(state, now):
+        raise loop_module._StateChanged()
+
+    rig.loop._law = law_never_settles
+    rig.cycles(1)
+    _category0_same_cycle(rig, "internal")
+    assert "no law output in state RUNNING" in rig.loop.status().faults[0].cause
+
+
+@pytest.mark.parametrize("kind, persists", [("soft_limit", True), ("overruns", True), ("following_error", False),
+                                            ("controller_diverged", False), ("homing_failed", False)])
+def test_only_soft_limit_and_overruns_may_repeat_while_braking_for_them(kind, persists):
+    from daemon.operator import FaultRecord
+    from daemon.safety import STOP_FAILED, SafetyMachine
+
+    m = SafetyMachine(state=State.RUNNING)
+    m.latch(FaultRecord(0.0, 1, kind, 1, "first", 2))
+    assert m.state is State.STOPPING
+    tr = m.latch(FaultRecord(0.01, 2, kind, 1, "again", 2))
+    if persists:
+        assert not tr.accepted and m.state is State.STOPPING and [f.cause for f in m.faults] == ["first"]
+    else:
+        assert tr.accepted and m.state is State.FAULT
+        assert [f.cause for f in m.faults] == ["first", STOP_FAILED + "again"]
+        assert not m.latch(FaultRecord(0.02, 3, kind, 1, "latched", 2)).accepted and len(m.faults) == 2
+    assert m.is_repeat(kind, 2)
