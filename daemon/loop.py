@@ -58,6 +58,10 @@ from drivers.base import SAFE_COMMAND, Command, Driver, Feedback, Vec3
 #: waits for its thread: together well inside the unit's TimeoutStopSec (20 s).
 SHUTDOWN_DRAIN_S = 10.0
 WRITER_STOP_S = 5.0
+#: Failed cycles (the "internal" path) after a shutdown request before the shutdown finishes
+#: anyway: the outputs are off, and a bug that fires every cycle must not keep the service up
+#: until systemd's kill, its telemetry unflushed.
+SHUTDOWN_FAILED_CYCLES = 3
 
 
 def _floats3(v: Any) -> Vec3:
@@ -129,6 +133,8 @@ class ControlLoop:
         self._timing = CycleTiming(loop.stats_window_cycles)
         self._shutdown = threading.Event()
         self._finished = False
+        self._failed_shutdown_cycles = 0
+        self._recorded_cycle = 0        # the last cycle whose telemetry record was written
         self.realtime_warnings: list[str] = []
         self.writer_errors = self._writer.errors
         self._sessions = Sessions(self._writer, {"seed": loop.seed, "period_s": self.h, "driver": driver.name,
@@ -298,20 +304,33 @@ class ControlLoop:
         try:
             self._cycle_body(tick, t_start, now, replies)
         except Exception as exc:  # noqa: BLE001 - the last line of defence: power off, keep cycling
-            self._internal_fault(exc, now, replies)
+            self._internal_fault(exc, tick, t_start, now, replies)
 
-    def _internal_fault(self, exc: Exception, now: float, replies: Replies) -> None:
-        """Zero the outputs first, then latch "internal", answer this cycle's requests, publish."""
-        self._write_safe()
+    def _internal_fault(self, exc: Exception, tick: Tick, t_start: float, now: float, replies: Replies) -> None:
+        """Zero the outputs first, then latch "internal", answer this cycle's requests, publish,
+        record the cycle into its session (which the fault ended) and finish ending sessions.
+        Each step is guarded: a bug in the fault path itself (``_fault``, ``_end_session``,
+        ``_publish``, the record) must neither escape the cycle nor keep a shutdown from finishing
+        (after :data:`SHUTDOWN_FAILED_CYCLES` failed cycles it finishes anyway)."""
+        _guarded(self._write_safe)
         cause = f"internal: {type(exc).__name__}: {exc}"
-        try:
-            self._fault("internal", cause, now)
-            self._publish(None, now)
-        finally:
-            failed = OperatorReply.internal(f"the control cycle failed ({cause}); outputs are off")
-            for p, _ in replies:
-                resolve(p, failed)
-            self._requests.answer_all(failed)      # the next cycle may fail the same way: nobody waits for it
+        if not _guarded(self._fault, "internal", cause, now) and self._machine.state not in LATCHED:
+            # The fault path is broken too: latch without its side effects (session end, un-homing).
+            self._machine.latch(FaultRecord(now, self._cycle, "internal", FAULTS["internal"].category, cause))
+        failed = OperatorReply.internal(f"the control cycle failed ({cause}); outputs are off")
+        for p, _ in replies:
+            resolve(p, failed)
+        self._requests.answer_all(failed)      # the next cycle may fail the same way: nobody waits for it
+        _guarded(self._publish, None, now)     # on failure the last status stays published
+        if self._recorded_cycle != self._cycle:
+            _guarded(self._record, now, tick.lateness_s, time.perf_counter() - t_start, None, None, ZERO3)
+        _guarded(self._sessions.finish_ending)  # nothing is recorded into a session after its end
+        if self._shutdown.is_set():
+            self._failed_shutdown_cycles += 1
+            if self._failed_shutdown_cycles >= SHUTDOWN_FAILED_CYCLES:
+                _guarded(self._end_session, "shutdown")
+                _guarded(self._sessions.finish_ending)
+                self._finish_shutdown()
 
     def _cycle_body(self, tick: Tick, t_start: float, now: float, replies: Replies) -> None:
         self._measured.read(now, self._u_written)
@@ -340,17 +359,27 @@ class ControlLoop:
         if self._cycle % 64 == 1:
             self._timing.refresh()
         self._publish(out, now)
+        self._record(now, tick.lateness_s, exec_s, ref, out, u_ctrl)
+        self._sessions.finish_ending()
+        if shutting_down:
+            self._finish_shutdown()
+        self._gc.update(self._machine.state in POWERED)
+
+    def _record(self, now: float, lateness_s: float, exec_s: float, ref: Reference | None,
+                out: ControlOutput | None, u_ctrl: Vec3) -> None:
+        """This cycle's telemetry record (the state and what was written after the cycle's events)."""
         self._sessions.record(now=now, q=self._measured.q, qd=self._measured.qd, ref=ref, out=out, u_ctrl=u_ctrl,
-                              u_written=self._u_written, lateness_s=tick.lateness_s, exec_s=exec_s, cycle=self._cycle,
+                              u_written=self._u_written, lateness_s=lateness_s, exec_s=exec_s, cycle=self._cycle,
                               state=self._machine.state, phase=self._phase,
                               tracker=self._tracker if self._phase == PHASE_TRAJECTORY else None,
                               payload=self._payload)
-        self._sessions.finish_ending()
-        if shutting_down:
-            if not self._writer.drain(SHUTDOWN_DRAIN_S):
-                self._writer.report_unwritten(f"shutdown waited {SHUTDOWN_DRAIN_S:g} s")
-            self._finished = True
-        self._gc.update(self._machine.state in POWERED)
+        self._recorded_cycle = self._cycle
+
+    def _finish_shutdown(self) -> None:
+        """Wait (at most SHUTDOWN_DRAIN_S) for the telemetry writer; then :meth:`run` returns."""
+        if not self._writer.drain(SHUTDOWN_DRAIN_S):
+            self._writer.report_unwritten(f"shutdown waited {SHUTDOWN_DRAIN_S:g} s")
+        self._finished = True
 
     # ------------------------------------------------------------------ read and checks
     def _checks(self, now: float) -> None:
@@ -694,6 +723,16 @@ class ControlLoop:
         else:
             e, s = _floats3(out.e), _floats3(out.s)
         self._status = self._snapshot(out, e, s, self._u_written, self._progress(now))
+
+
+def _guarded(step: Callable[..., object], *args: Any) -> bool:
+    """Run one step of the internal-fault path; False if it raised (a bug there must not escape
+    the cycle: the outputs are already off and the fault latched by then)."""
+    try:
+        step(*args)
+    except Exception:  # noqa: BLE001 - see the docstring
+        return False
+    return True
 
 
 class _StateChanged(ControllerError):

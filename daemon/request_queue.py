@@ -36,7 +36,10 @@ Replies = list[tuple[PendingRequest, OperatorReply]]
 def resolve(p: PendingRequest, reply: OperatorReply) -> None:
     """Answer ``p`` (once: a future already answered or cancelled keeps its answer)."""
     if not p.future.done():
-        p.future.set_result(reply)
+        try:
+            p.future.set_result(reply)
+        except concurrent.futures.InvalidStateError:
+            return   # a queued request the server cancelled between the check and the answer
 
 
 class RequestQueue:

@@ -534,3 +534,65 @@ def test_only_soft_limit_and_overruns_may_repeat_while_braking_for_them(kind, pe
         assert [f.cause for f in m.faults] == ["first", STOP_FAILED + "again"]
         assert not m.latch(FaultRecord(0.02, 3, kind, 1, "latched", 2)).accepted and len(m.faults) == 2
     assert m.is_repeat(kind, 2)
+
+
+def _cycle_body_fails_every_cycle(rig: DaemonRig) -> None:
+    """A bug that fires every cycle after the law (the record no longer builds)."""
+    def broken_record(**fields):
+        raise KeyError("bug")
+
+    rig.loop._sessions.record = broken_record
+
+
+def test_a_shutdown_finishes_and_flushes_within_a_few_cycles_when_every_cycle_fails(rig):
+    _running(rig)
+    _cycle_body_fails_every_cycle(rig)
+    rig.cycles(2)
+    _category0_same_cycle(rig, "internal")
+    rig.loop.request_shutdown()
+    rig.run_until(lambda: rig.loop.finished, 10)
+    assert rig.sim.enabled == (False, False, False) and rig.applied().tolist() == [0.0, 0.0, 0.0]
+    assert rig.loop.drain_telemetry(5.0)
+    assert rig.loop.last_session.result["end_reason"] == "fault: internal"
+
+
+@pytest.mark.parametrize("broken", ["_publish", "_fault", "_end_session"])
+def test_a_bug_in_the_fault_path_itself_does_not_escape_the_cycle(rig, broken, monkeypatch):
+    _running(rig)
+
+    def bug(*args, **kw):
+        raise KeyError(f"bug in {broken}")
+
+    def broken_checks(fb):
+        raise KeyError("bug in the cycle")
+
+    monkeypatch.setattr(rig.loop, broken, bug)      # undone before the rig closes
+    rig.loop._position_checks = broken_checks
+    rig.cycles(3)                                  # must not raise
+    assert rig.state is State.FAULT
+    assert rig.applied().tolist() == [0.0, 0.0, 0.0] and rig.sim.enabled == (False, False, False)
+    [fault] = rig.loop._machine.faults             # the status may not be published: the machine's own
+    assert fault.kind == "internal" and "bug in the cycle" in fault.cause
+
+
+def test_the_internal_fault_cycle_is_recorded_in_its_session_and_nothing_after_its_end(rig):
+    assert rig.request("start").ok
+    assert rig.request("run", trajectory=short_move(rig), controller="pd").ok
+    rig.cycles(20)
+    real_command = rig.loop._command
+
+    def fails_once(u):
+        rig.loop._command = real_command
+        raise KeyError("one-off bug")
+
+    rig.loop._command = fails_once
+    rig.cycles(1)
+    fault_cycle = rig.loop.cycle_count
+    rig.cycles(3)
+    assert rig.loop.drain_telemetry(5.0)
+    session = rig.loop.last_session
+    cycles = session.data()["cycle"].tolist()
+    assert session.result["end_cycle"] == fault_cycle == cycles[-1]
+    assert cycles == list(range(cycles[0], fault_cycle + 1))
+    assert session.data()["state"][-1] == int(State.FAULT)
+    assert session.data()["u"][-1].tolist() == [0.0, 0.0, 0.0]
