@@ -7,8 +7,8 @@ joints held where they are:
    speed until it opens, then on by twice the switch width, and brake;
 2. *search*: ramp up to ``search_speed_rad_s`` in ``search_direction`` until the switch closes,
    then brake (the reference decelerates at ``SafetyConfig.homing_accel_rad_s2``);
-3. *back off*: move against the search direction at ``backoff_speed_rad_s`` until the switch has
-   goes from closed to open while moving in the back-off direction: that is the edge.  In that cycle the loop zeroes the encoder
+3. *back off*: move against the search direction at ``backoff_speed_rad_s`` until the switch
+   goes from closed to open on the side where the search found it closing: that is the edge.  In that cycle the loop zeroes the encoder
    (``driver.zero_encoders``) and sets the joint's calibration offset to ``switch_edge_rad``;
 4. brake, and go on with the next joint.
 
@@ -81,6 +81,7 @@ class HomingSequence:
         self._seen_closed = False
         self._travel_start = 0.0
         self._meas_start = 0.0
+        self._q_closed = 0.0              # measured angle where the search saw the switch close
         self._last_ref = Reference.hold(np.asarray(q_start, dtype=float))
 
     @property
@@ -158,6 +159,7 @@ class HomingSequence:
             self._seen_closed = False
         elif self._phase == "search":
             if switches[j]:
+                self._q_closed = float(q[j])
                 self._brake_from_ref(ref, t, "search_brake")
             elif travel > h.max_search_rad[j]:
                 return self._fail(ref, f"joint {j + 1}: no home switch within {h.max_search_rad[j]:g} rad of search")
@@ -171,11 +173,16 @@ class HomingSequence:
                 return self._fail(ref, f"joint {j + 1}: the home switch did not open within "
                                        f"{sf.homing_backoff_max_rad:g} rad of back-off")
             was_closed, self._seen_closed = self._seen_closed, bool(switches[j])
-            if was_closed and not switches[j] and qd[j] * -d > 0.0:
-                # The edge: closed last cycle, open now, crossed in the back-off direction (an arm
-                # still coasting in the search direction leaves by the far edge: that does not
-                # count, it comes back through the switch).  Zero here.  Shift this joint's
-                # reference into the new frame so the brake continues from where the arm is.
+            near_edge = (float(q[j]) - self._q_closed) * d < 0.5 * h.switch_width_rad[j]
+            if was_closed and not switches[j] and near_edge:
+                # The edge: closed last cycle, open now, on the side where the search found it
+                # closing (an arm that coasted through the switch leaves by the far edge, a switch
+                # width further on: that does not count, it comes back through the switch).  The
+                # position decides, not the sign of the velocity: at the back-off speed a cycle
+                # moves about one encoder count, so a differenced velocity is often exactly 0 in
+                # the crossing cycle (a late cycle on the real clock makes that likely).  Zero
+                # here.  Shift this joint's reference into the new frame so the brake continues
+                # from where the arm is.
                 shift = h.switch_edge_rad[j] - float(q[j])
                 q_new = ref.q.copy()
                 q_new[j] += shift

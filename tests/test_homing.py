@@ -122,3 +122,58 @@ def test_reset_after_a_hard_limit_fault_waits_until_the_joint_is_back_in_its_spa
         assert rig.request("reset").ok
     finally:
         rig.close()
+
+
+def _switches(arm: ArmConfig, q_true: np.ndarray) -> tuple[bool, bool, bool]:
+    hom = arm.homing
+    return tuple(0.0 <= (q_true[j] - hom.switch_edge_rad[j]) * hom.search_direction[j] <= hom.switch_width_rad[j]
+                 for j in range(3))  # type: ignore[return-value]
+
+
+def _run_sequence(arm: ArmConfig, q_true: np.ndarray, overshoot_rad: float = 0.0) -> dict[int, float]:
+    """HomingSequence with perfect tracking and a velocity reading of exactly 0 every cycle (the
+    worst case of differenced counts at ~1 count per cycle); ``overshoot_rad`` throws the arm on
+    past the switch once the search has seen it close.  Returns joint -> true angle where it was zeroed."""
+    from daemon.homing import HomingSequence
+    from daemon.safety import SafetyConfig
+
+    offset = -q_true.copy()                      # incremental encoders read 0 at power-up
+    seq = HomingSequence(arm, SafetyConfig(), q_true + offset, 0.0)
+    zeroed: dict[int, float] = {}
+    thrown: set[int] = set()
+    t = 0.0
+    for _ in range(100_000):
+        step = seq.step(t, q_true + offset, (0.0, 0.0, 0.0), _switches(arm, q_true))
+        assert step.failure is None, step.failure
+        if step.zero_joint is not None:
+            j = step.zero_joint - 1
+            zeroed[j] = float(q_true[j])
+            offset[j] = step.offset_rad - q_true[j]
+        if step.done:
+            return zeroed
+        q_true = step.reference.q - offset
+        j = seq.joint
+        if overshoot_rad and j is not None and j - 1 not in thrown and seq._phase == "search_brake":
+            thrown.add(j - 1)  # the search saw the switch close; the arm coasts on past it
+            q_true[j - 1] += arm.homing.search_direction[j - 1] * overshoot_rad
+            offset[j - 1] -= arm.homing.search_direction[j - 1] * overshoot_rad  # the reference stays put
+        t += 0.01
+    raise AssertionError("homing did not finish")
+
+
+def test_the_backoff_edge_is_found_when_the_velocity_reads_zero():
+    # Regression: the edge needed a measured velocity in the back-off direction, and at
+    # 0.02 rad/s (about one count per cycle) a late cycle on the real clock reads 0: the edge was
+    # missed and homing failed 'did not open within 0.2 rad of back-off' (make demo, loaded PC).
+    arm = ArmConfig()
+    zeroed = _run_sequence(arm, np.array([-0.3, 0.2, -0.6]))
+    assert set(zeroed) == {0, 1, 2}
+    for j, q in zeroed.items():
+        assert abs(q - arm.homing.switch_edge_rad[j]) < 0.003, (j, q)
+
+
+def test_an_arm_thrown_through_the_switch_is_zeroed_at_the_near_edge_not_the_far_one():
+    arm = ArmConfig()
+    zeroed = _run_sequence(arm, np.array([-0.3, 0.2, -0.6]), overshoot_rad=0.05)
+    for j, q in zeroed.items():
+        assert abs(q - arm.homing.switch_edge_rad[j]) < 0.003, (j, q)
