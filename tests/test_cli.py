@@ -190,7 +190,6 @@ def test_fuzzed_socket_input_leaves_the_daemon_and_its_loop_running(daemon: Daem
 
 
 def test_simulate_json_has_exactly_the_documented_keys() -> None:
-    pytest.importorskip("daemon.simulate")
     code, out, err = ctl(None, "simulate", "--scenario", "paper", "--controller", "pd", "--json")
     assert code == 0, err
     data = json.loads(out)
