@@ -31,7 +31,8 @@ def format_status(status: Mapping[str, Any]) -> str:
     lines = [
         f"state      {status.get('state', '?')}   (cycle {status.get('cycle', 0)}, t = {status.get('time_s', 0.0):.2f} s,"
         f" driver {status.get('driver') or '?'})",
-        f"homed      {' '.join('yes' if h else 'no' for h in homed) or '-'}",
+        f"homed      {' '.join('yes' if h else 'no' for h in homed) or '-'}"
+        + (f"   ({'; '.join(status['unhomed_why'])}: run scorbotctl home)" if status.get("unhomed_why") else ""),
         f"q   [deg]  {_deg(status.get('q'))}",
         f"e   [deg]  {_deg(status.get('e'))}",
         f"u   [-]    {_num(status.get('u'))}",

@@ -715,7 +715,8 @@ class ControlLoop:
             state=self._machine.state.name, cycle=self._cycle, time_s=self.clock.now() if self._opened else 0.0,
             homed=tuple(self._measured.homed), faults=tuple(self._machine.faults),  # type: ignore[arg-type]
             q=_floats3(self._measured.q), qd=_floats3(self._measured.qd),
-            e=e, s=s, u=u, loop=self._timing.stats, run=run, last_result=res, driver=self.driver.name)
+            e=e, s=s, u=u, loop=self._timing.stats, run=run, last_result=res, driver=self.driver.name,
+            unhomed_why=tuple(self._measured.unhomed_reasons()))
 
     def _publish(self, out: ControlOutput | None, now: float) -> None:
         if out is None:

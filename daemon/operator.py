@@ -156,6 +156,7 @@ class StatusSnapshot:
     run: RunInfo | None = None
     last_result: RunResult | None = None
     driver: str = ""
+    unhomed_why: tuple[str, ...] = ()   # why joints lost their zero (outage, device reboot, a fault)
 
     @classmethod
     def of(cls, **fields: Any) -> "StatusSnapshot":
@@ -183,7 +184,7 @@ class StatusSnapshot:
             "u": clean(self.u), "loop": self.loop.to_dict(),
             "run": self.run.to_dict() if self.run else None,
             "last_result": self.last_result.to_dict() if self.last_result else None,
-            "driver": self.driver,
+            "driver": self.driver, "unhomed_why": list(self.unhomed_why),
         }
 
 

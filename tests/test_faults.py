@@ -12,6 +12,7 @@ import pytest
 from support.daemon_rig import DaemonRig, short_move
 
 from controller import plant_model
+from daemon.cli_format import format_status
 from daemon.safety import FAULTS, State
 from daemon.telemetry import PHASE_STOPPING
 
@@ -348,6 +349,9 @@ def test_a_long_read_outage_loses_the_incremental_zero_and_run_needs_homing_agai
         _outage(rig, 200)                                      # 2 s without feedback
         assert rig.state is State.FAULT and "driver_timeout" in _latched_kinds(rig)
         assert rig.loop.status().homed == (False, False, False)
+        why = rig.loop.status().unhomed_why
+        assert why and "no feedback for 2" in why[0]                  # the status says why, too
+        assert "no feedback for 2" in format_status(rig.loop.status().to_dict())
         assert rig.request("reset").ok and rig.request("start").ok
         reply = rig.request("run", trajectory=short_move(rig), controller="pd")
         assert reply.code == "refused" and "not homed" in reply.message

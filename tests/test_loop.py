@@ -202,9 +202,9 @@ class _RecordingLoop:
     def status(self):
         from daemon.operator import StatusSnapshot
 
-        return StatusSnapshot.of(state="FAULT", cycle=0, time_s=0.0, homed=(False,) * 3, faults=(), q=(0.0,) * 3,
-                                 qd=(0.0,) * 3, e=(0.0,) * 3, s=(0.0,) * 3, u=(0.0,) * 3, loop=None, run=None,
-                                 last_result=None, driver="fake")
+        return StatusSnapshot(state="FAULT", cycle=0, time_s=0.0, homed=(False,) * 3, faults=(), q=(0.0,) * 3,
+                              qd=(0.0,) * 3, e=(0.0,) * 3, s=(0.0,) * 3, u=(0.0,) * 3, loop=None, run=None,
+                              last_result=None, driver="fake")
 
 
 def test_the_service_zeroes_the_outputs_before_closing_the_server_when_the_loop_fails():
