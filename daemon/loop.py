@@ -13,10 +13,9 @@ caller's thread (:meth:`ControlLoop.submit` builds the controller and the teleme
 telemetry rows go into preallocated buffers drained by a writer thread, and the status is a
 frozen snapshot published by one reference assignment.
 
-Which law drives the arm: the hold law (controller/hold.py: the PD law plus the model's gravity,
-with the controller's model) holds and brakes in ENABLED, HOMING, STOPPING and during the
-approach to a trajectory's start; the chosen
-tracking controller (built fresh, zero weights) runs the trajectory itself (phase 2).
+The laws and what the powered arm is doing (hold, homing, approach, trajectory, braking) are
+daemon/activity.py's :class:`~daemon.activity.Activity`; this module keeps the cycle's order,
+the watchdogs, the fault path, the requests and the snapshot.
 """
 from __future__ import annotations
 
@@ -28,30 +27,25 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from config.schema import spec, to_plain
 from controller import plant_model
 from controller.arm import ArmConfig
-from controller.base import ControlOutput, ControllerError, Reference, TrackingController
-from controller.delay_compensation import DelayCompensated
+from controller.base import ControlOutput, Reference, TrackingController
 from controller.factory import ControllersConfig, make_controller, make_hold_controller
-from controller.trajectory import Trajectory, point_to_point
+from controller.trajectory import Trajectory
+from daemon.activity import Activity, floats3
 from daemon.clock import Clock, Tick
 from daemon.cycle_timing import CycleTiming
 from daemon.gc_guard import GcGuard
-from daemon.homing import HomingSequence
 from daemon.limits import LimitChain
 from daemon.measurement import Measurement
-from daemon.motion import BrakingProfile, HoldProfile, Profile, reference_at
 from daemon.operator import (REQUEST_KINDS, FaultRecord, OperatorReply, OperatorRequest,
                              StatusSnapshot)
 from daemon.realtime import apply_realtime
 from daemon.request_queue import PendingRequest, Replies, RequestQueue, resolve
 from daemon.safety import FAULTS, LATCHED, POWERED, Event, SafetyConfig, SafetyMachine, State
 from daemon.sessions import ZERO3, Sessions
-from daemon.telemetry import (PHASE_APPROACH, PHASE_HOLD, PHASE_HOMING, PHASE_STOPPING, PHASE_TRAJECTORY, Session,
-                              TelemetryWriter)
+from daemon.telemetry import PHASE_HOLD, Session, TelemetryWriter
 from drivers.base import SAFE_COMMAND, Command, Driver, Feedback, Vec3
 
 #: At shutdown, how long the loop waits for the telemetry writer [s], and how long close() then
@@ -62,12 +56,6 @@ WRITER_STOP_S = 5.0
 #: anyway: the outputs are off, and a bug that fires every cycle must not keep the service up
 #: until systemd's kill, its telemetry unflushed.
 SHUTDOWN_FAILED_CYCLES = 3
-
-
-def _floats3(v: Any) -> Vec3:
-    """A 3-sequence (tuple, list, numpy array) as a tuple of Python floats."""
-    a, b, c = v
-    return float(a), float(b), float(c)
 
 
 @dataclass(frozen=True)
@@ -123,8 +111,8 @@ class ControlLoop:
             "safety": to_plain(safety), "driver": driver.name}
         self.keep_telemetry = keep_telemetry
         self.model = plant_model.nominal_params(arm.plant_variant).scaled(loop.model_param_scale)
-        self._holder = make_hold_controller(controllers, self.model, loop.controller_delay_cycles,
-                                            not driver.measures_velocity)
+        holder = make_hold_controller(controllers, self.model, loop.controller_delay_cycles,
+                                      not driver.measures_velocity)
         self._limits = LimitChain(arm.limits, safety, driver.u_limit)
         self._machine = SafetyMachine()
         self._gc = GcGuard(loop.gc_freeze)
@@ -146,40 +134,15 @@ class ControlLoop:
         self._measured = Measurement(arm=arm, safety=safety, model=self.model, driver=driver, period_s=self.h,
                                      velocity_filter_hz=loop.velocity_filter_hz, machine=self._machine,
                                      fault=self._fault,
-                                     new_frame=self._holder.reset)   # forget the old frame's positions
+                                     new_frame=holder.reset)   # forget the old frame's positions
+        self._activity = Activity(arm=arm, safety=safety, period_s=self.h, holder=holder, limits=self._limits,
+                                  measured=self._measured, machine=self._machine, driver=driver,
+                                  fault=self._fault, driver_fault=self._driver_fault, end_session=self._end_session)
         self._u_written: Vec3 = ZERO3
         self._estop_sent = False
         self._cycle_since_enable = 0
-        # activity
-        self._profile: Profile = HoldProfile(np.zeros(3))
-        self._t_profile = 0.0
-        self._homing: HomingSequence | None = None
-        self._trajectory: Trajectory | None = None
-        self._tracker: TrackingController | None = None
-        self._phase = PHASE_HOLD
-        self._t_traj0 = 0.0
-        self._approach_end = 0.0
-        self._payload = False
         self._pending_reset: PendingRequest | None = None
-        self._end_reason = ""
         self._status = self._snapshot(None, ZERO3, ZERO3, ZERO3, progress=0.0)
-
-    # Calibration by hand (tests): the measurement owns the offsets and homed flags.
-    @property
-    def _offset(self) -> list[float]:
-        return self._measured.offset
-
-    @_offset.setter
-    def _offset(self, offset_rad: list[float]) -> None:
-        self._measured.offset = offset_rad
-
-    @property
-    def _homed(self) -> list[bool]:
-        return self._measured.homed
-
-    @_homed.setter
-    def _homed(self, homed: list[bool]) -> None:
-        self._measured.homed = homed
 
     # ------------------------------------------------------------------ public API
     @property
@@ -195,6 +158,42 @@ class ControlLoop:
     @property
     def state(self) -> State:
         return self._machine.state
+
+    # Read-only views for tests and benches (the loop thread changes them every cycle).
+    @property
+    def activity(self) -> Activity:
+        """The laws and the activity state (phase, profile, tracker, hold law)."""
+        return self._activity
+
+    @property
+    def phase(self) -> int:
+        """The telemetry phase (daemon.telemetry.PHASE_*) the activity is in."""
+        return self._activity.phase
+
+    @property
+    def measurement(self) -> Measurement:
+        """The measurement: q, qd, feedback, homing offsets and homed flags."""
+        return self._measured
+
+    @property
+    def sessions(self) -> Sessions:
+        """The telemetry sessions (the current one, the last result)."""
+        return self._sessions
+
+    @property
+    def timing(self) -> CycleTiming:
+        """The cycle-timing statistics (lateness, execution time, consecutive bad cycles)."""
+        return self._timing
+
+    # Fault injection (tests only): explicit hooks instead of assigning private attributes.
+    def replace_tracker(self, tracker: TrackingController) -> None:
+        """Fault-injection hook for tests: the running trajectory's controller becomes ``tracker``."""
+        self._activity.tracker = tracker
+
+    def replace_position_checks(self, checks: Callable[[Feedback], list[tuple[str, str, int]]]) -> None:
+        """Fault-injection hook for tests: the cycle's position watchdog becomes ``checks``
+        (``checks(fb) -> [(message, fault kind, joint)]``)."""
+        self._position_checks = checks  # type: ignore[method-assign]
 
     def open(self) -> None:
         """Open the driver (outputs off) and start the telemetry writer.
@@ -252,7 +251,7 @@ class ControlLoop:
                     return fut
                 pending.session = self._sessions.begin(request.trajectory.name, name, pending.controller)
             elif request.kind == "home":
-                pending.session = self._sessions.begin("homing", "hold", self._holder)
+                pending.session = self._sessions.begin("homing", "hold", self._activity.holder)
         except OSError as exc:
             fut.set_result(OperatorReply.internal(f"cannot create the run directory: {exc}"))
             return fut
@@ -342,7 +341,7 @@ class ControlLoop:
         if self._shutdown.is_set():
             self._shutdown_step(now)
         self._check_overruns(now, tick)      # before the law: a stop brakes from this cycle on
-        out, ref, u_ctrl, u = self._control(now)
+        out, ref, u_ctrl, u = self._activity.control(now)
         if out is None and self._machine.state in POWERED:
             # The last line: a powered cycle never ends without a law's output (enabled with
             # u = 0 the arm falls: no gravity feed-forward, no law).
@@ -370,9 +369,8 @@ class ControlLoop:
         """This cycle's telemetry record (the state and what was written after the cycle's events)."""
         self._sessions.record(now=now, q=self._measured.q, qd=self._measured.qd, ref=ref, out=out, u_ctrl=u_ctrl,
                               u_written=self._u_written, lateness_s=lateness_s, exec_s=exec_s, cycle=self._cycle,
-                              state=self._machine.state, phase=self._phase,
-                              tracker=self._tracker if self._phase == PHASE_TRAJECTORY else None,
-                              payload=self._payload)
+                              state=self._machine.state, phase=self._activity.phase,
+                              tracker=self._activity.recorded_tracker(), payload=self._activity.payload)
         self._recorded_cycle = self._cycle
 
     def _finish_shutdown(self) -> None:
@@ -428,31 +426,10 @@ class ControlLoop:
             self._measured.unhome([joint - 1] if joint else range(3), f"encoder zero lost: {kind.replace('_', ' ')}",
                                   keep_calibration=kind in ("home_switch", "hard_limit"))
         if tr.after is State.STOPPING and before is not State.STOPPING:
-            self._enter_stopping(now)
+            self._activity.enter_stopping(now)
         elif tr.after in LATCHED and before not in LATCHED:
             self._estop_sent = False
             self._end_session(f"fault: {kind}" if tr.after is State.FAULT else f"estop: {kind}")
-
-    def _enter_enabled(self, now: float, hold_q: np.ndarray | None = None) -> None:
-        q = self._measured.q.copy() if hold_q is None else hold_q
-        self._set_profile(HoldProfile(q), now)
-        self._phase = PHASE_HOLD
-        self._homing = None
-
-    def _enter_stopping(self, now: float) -> None:
-        self._set_profile(BrakingProfile(self._measured.q, self._measured.qd, self.arm.limits,
-                                         self.safety.stop_deceleration_fraction), now)
-        self._phase = PHASE_STOPPING
-        self._homing = None
-
-    def _set_profile(self, profile: Profile, now: float) -> None:
-        self._profile, self._t_profile = profile, now
-
-    def _stop(self, reason: str, now: float) -> None:
-        tr = self._machine.handle(Event.STOP2, reason=reason)
-        if tr.accepted and tr.before is not State.STOPPING:
-            self._end_reason = reason
-            self._enter_stopping(now)
 
     # ------------------------------------------------------------------ requests
     def _handle(self, p: PendingRequest, now: float) -> OperatorReply | None:
@@ -488,30 +465,24 @@ class ControlLoop:
             return OperatorReply.refused(message, state=before.name)
         if kind == "start":
             self._measured.velocity.reset()
-            self._holder.reset()     # no commands in flight from before the power-on, no old position
-            self._enter_enabled(now)
+            self._activity.holder.reset()  # no commands in flight from before the power-on, no old position
+            self._activity.enter_enabled(now)
             self._cycle_since_enable = 0
         elif kind == "stop":
             if tr.after is State.STOPPING and before is not State.STOPPING:
-                self._end_reason = "operator_stop"
-                self._enter_stopping(now)
+                self._activity.end_reason = "operator_stop"
+                self._activity.enter_stopping(now)
         elif kind == "home":
             if not (self._measured.fb is not None and self._measured.fb.referenced):
                 # The joints to home lose their old zero now: its switch and limit checks would
                 # fault on a zero that drifted, mid-homing.
                 self._measured.unhome([j - 1 for j in self.arm.homing.order], "homing did not finish")
-            self._homing = HomingSequence(self.arm, self.safety, self._measured.q, now)
-            self._phase = PHASE_HOMING
+            self._activity.begin_homing(now)
             self._start_session(p.session, "homing", "hold")
         elif kind == "run":
             assert p.request.trajectory is not None and p.controller is not None
             traj = p.request.trajectory
-            self._trajectory, self._tracker = traj, p.controller
-            approach = point_to_point(self._measured.q, traj.start_q, self.arm.limits, name="approach",
-                                      speed_fraction=self.safety.approach_speed_fraction, settle_s=0.5)
-            self._set_profile(approach, now)
-            self._approach_end = now + approach.duration_s
-            self._phase = PHASE_APPROACH
+            self._activity.begin_run(traj, p.controller, now)
             self._start_session(p.session, traj.name, p.controller.name)
         return OperatorReply.success(f"{before.name} -> {tr.after.name}", state=tr.after.name,
                                      run_dir=str(p.session.run_dir) if p.session and p.session.run_dir else None)
@@ -522,135 +493,17 @@ class ControlLoop:
         if not tr.accepted:
             return OperatorReply.refused(tr.message + "; then reset again", state=tr.before.name)
         self._measured.reset_checks()
-        self._phase = PHASE_HOLD
+        self._activity.phase = PHASE_HOLD
         return OperatorReply.success(f"{tr.before.name} -> DISABLED; run scorbotctl start to power on",
                                      state="DISABLED")
 
     def _shutdown_step(self, now: float) -> None:
         st = self._machine.state
         if st in (State.HOMING, State.RUNNING):
-            self._stop("shutdown", now)
+            self._activity.stop("shutdown", now)
         elif st is State.ENABLED:
             self._machine.handle(Event.STOP)
-            self._end_session(self._end_reason or "shutdown")
-
-    # ------------------------------------------------------------------ control
-    def _control(self, now: float) -> tuple[ControlOutput | None, Reference | None, Vec3, Vec3]:
-        """Reference, law and limit chain for the state after this cycle's events.  A fault
-        raised on the way changes the state; the output is then recomputed for the new state in
-        the same cycle (at most a few times: every change moves toward a safer state)."""
-        for _ in range(4):
-            state = self._machine.state
-            if state not in POWERED or self._measured.fb is None:
-                return None, None, ZERO3, ZERO3
-            try:
-                ref, out = self._law(state, now)
-            except _StateChanged:
-                continue
-            except ControllerError as exc:
-                self._fault("controller_diverged", str(exc), now)
-                continue
-            except (OSError, TimeoutError) as exc:    # a driver call in the law (zeroing, payload)
-                self._driver_fault(exc, "in the law", now)
-                continue
-            except Exception as exc:  # noqa: BLE001 - a controller bug: power off, not a dead cycle
-                self._fault("internal", f"internal: {state.name} law: {type(exc).__name__}: {exc}", now)
-                continue
-            if self._machine.state is not state:
-                continue
-            if self._following_error(ref, out, now):
-                continue
-            u_ctrl = _floats3(out.u)
-            lim = self._limits.apply(u_ctrl, self._measured.q, self._measured.qd, self._measured.homed)
-            if lim.nonfinite is not None:
-                self._fault("nonfinite_output", f"joint {lim.nonfinite} u = {u_ctrl[lim.nonfinite - 1]!r}", now,
-                            joint=lim.nonfinite)
-                continue
-            if lim.soft_limit_breach is not None:
-                j = lim.soft_limit_breach
-                self._fault("soft_limit", f"joint {j} at {self._measured.q[j - 1]:.4f} rad moving outward", now, joint=j)
-                if self._machine.state is not state:
-                    continue
-            return out, ref, u_ctrl, lim.u  # type: ignore[return-value]
-        return None, None, ZERO3, ZERO3
-
-    def _law(self, state: State, now: float) -> tuple[Reference, ControlOutput]:
-        if state is State.HOMING and self._homing is not None:
-            return self._homing_law(now)
-        if state is State.RUNNING:
-            return self._running_law(now)
-        if state is State.STOPPING and now - self._t_profile >= self._profile.duration_s + self.safety.stop_settle_s:
-            tr = self._machine.handle(Event.STOPPED)
-            if tr.after is State.ENABLED:
-                end = reference_at(self._profile, now - self._t_profile).q
-                self._enter_enabled(now, end)
-                self._end_session(self._end_reason or "stopped")
-            else:
-                self._end_session(f"fault: {self._machine.faults[0].kind}" if self._machine.faults else "fault")
-            raise _StateChanged()
-        ref = reference_at(self._profile, now - self._t_profile)
-        return ref, self._holder.step(self._measured.q, self._measured.qd, ref, self.h)
-
-    def _homing_law(self, now: float) -> tuple[Reference, ControlOutput]:
-        assert self._homing is not None and self._measured.fb is not None
-        step = self._homing.step(now, self._measured.q, self._measured.qd, self._measured.fb.home_switch)
-        if step.zero_joint is not None:
-            j = step.zero_joint - 1
-            self.driver.zero_encoders([step.zero_joint])
-            if isinstance(self._holder, DelayCompensated):   # its last position, in the new frame
-                self._holder.shift_frame(j, float(step.offset_rad) - float(self._measured.q[j]))
-            self._measured.zeroed(j, step.offset_rad)
-        if step.failure is not None:
-            self._fault("homing_failed", step.failure, now, joint=step.joint)
-            raise _StateChanged()
-        if step.done:
-            self._machine.handle(Event.HOMING_DONE)
-            self._enter_enabled(now, step.reference.q)
-            self._end_session("finished")
-        return step.reference, self._holder.step(self._measured.q, self._measured.qd, step.reference, self.h)
-
-    def _running_law(self, now: float) -> tuple[Reference, ControlOutput]:
-        traj, tracker = self._trajectory, self._tracker
-        assert traj is not None and tracker is not None
-        if self._phase == PHASE_APPROACH:
-            ref = reference_at(self._profile, now - self._t_profile)
-            if now >= self._approach_end:
-                if float(np.max(np.abs(self._measured.q - traj.start_q))) <= self.safety.approach_tolerance_rad:
-                    self._phase = PHASE_TRAJECTORY
-                    self._t_traj0 = now
-                    if isinstance(tracker, DelayCompensated) and isinstance(self._holder, DelayCompensated):
-                        tracker.adopt_history(self._holder)   # the hold law's commands are in flight
-                elif now - self._approach_end > self.safety.stale_trajectory_timeout_s:
-                    self._stop("stale_trajectory", now)
-                    raise _StateChanged()
-            if self._phase == PHASE_APPROACH:
-                return ref, self._holder.step(self._measured.q, self._measured.qd, ref, self.h)
-        t = now - self._t_traj0
-        if t > traj.duration_s + 1e-9:
-            self._stop("finished", now)
-            raise _StateChanged()
-        load = traj.load_active(t)
-        if load != self._payload:
-            self._set_payload(load)
-        q_d, qd_d, qdd_d = traj.sample(t)
-        ref = Reference(q_d, qd_d, qdd_d)
-        return ref, tracker.step(self._measured.q, self._measured.qd, ref, self.h)
-
-    def _set_payload(self, on: bool) -> None:
-        setter = getattr(self.driver, "set_payload", None)
-        self._payload = on
-        if setter is not None:
-            setter(on)
-
-    def _following_error(self, ref: Reference, out: ControlOutput, now: float) -> bool:
-        sf = self.safety
-        for j in range(3):
-            e = abs(self._measured.q[j] - ref.q[j])
-            limit = sf.following_error_limit(j, float(ref.qd[j]))
-            if e > limit:
-                self._fault("following_error", f"joint {j + 1}: |e| = {e:.4f} rad > {limit:.4f} rad", now, joint=j + 1)
-                return True
-        return False
+            self._end_session(self._activity.end_reason or "shutdown")
 
     # ------------------------------------------------------------------ output
     def _command(self, u: Vec3) -> Command:
@@ -664,7 +517,7 @@ class ControlLoop:
         return SAFE_COMMAND
 
     def _write(self, command: Command, now: float) -> None:
-        self._u_written = _floats3(command.u) if command.enable else ZERO3
+        self._u_written = floats3(command.u) if command.enable else ZERO3
         try:
             self.driver.write(command)
         except (OSError, TimeoutError, ValueError) as exc:
@@ -689,32 +542,23 @@ class ControlLoop:
     def _start_session(self, session: Session | None, trajectory: str, controller: str) -> None:
         self._end_session("superseded")
         self._sessions.start(session, trajectory, controller)
-        self._end_reason = ""
+        self._activity.end_reason = ""
 
     def _end_session(self, reason: str) -> None:
         if not self._sessions.end(reason, self._machine.faults, self._cycle):
             return
-        if self._payload:
-            self._set_payload(False)
+        self._activity.drop_payload()
         self._sessions.clear()
-        self._trajectory = self._tracker = None
-        self._end_reason = ""
+        self._activity.forget_run()
 
     # ------------------------------------------------------------------ publish
-    def _progress(self, now: float) -> float:
-        if self._homing is not None:
-            return self._homing._progress()
-        if self._trajectory is not None and self._phase == PHASE_TRAJECTORY:
-            return min(1.0, max(0.0, (now - self._t_traj0) / self._trajectory.duration_s))
-        return 0.0
-
     def _snapshot(self, out: ControlOutput | None, e: Vec3, s: Vec3, u: Vec3, progress: float) -> StatusSnapshot:
         run = self._sessions.run_info(progress)
         res = self._sessions.last_result()
         return StatusSnapshot.of(
             state=self._machine.state.name, cycle=self._cycle, time_s=self.clock.now() if self._opened else 0.0,
             homed=tuple(self._measured.homed), faults=tuple(self._machine.faults),  # type: ignore[arg-type]
-            q=_floats3(self._measured.q), qd=_floats3(self._measured.qd),
+            q=floats3(self._measured.q), qd=floats3(self._measured.qd),
             e=e, s=s, u=u, loop=self._timing.stats, run=run, last_result=res, driver=self.driver.name,
             unhomed_why=tuple(self._measured.unhomed_reasons()))
 
@@ -722,8 +566,8 @@ class ControlLoop:
         if out is None:
             e = s = ZERO3
         else:
-            e, s = _floats3(out.e), _floats3(out.s)
-        self._status = self._snapshot(out, e, s, self._u_written, self._progress(now))
+            e, s = floats3(out.e), floats3(out.s)
+        self._status = self._snapshot(out, e, s, self._u_written, self._activity.progress(now))
 
 
 def _guarded(step: Callable[..., object], *args: Any) -> bool:
@@ -735,6 +579,3 @@ def _guarded(step: Callable[..., object], *args: Any) -> bool:
         return False
     return True
 
-
-class _StateChanged(ControllerError):
-    """Internal: the law changed the state; compute the output for the new state."""

@@ -207,7 +207,7 @@ class _NaNController:
 
 def test_nonfinite_output_is_category0_and_zero_is_written(rig):
     _running(rig)
-    rig.loop._tracker = _NaNController(rig.loop._tracker)
+    rig.loop.replace_tracker(_NaNController(rig.loop.activity.tracker))
     rig.cycles(1)
     _category0_same_cycle(rig, "nonfinite_output")
     _recover(rig)
@@ -224,7 +224,7 @@ class _Diverging(_NaNController):
 
 def _braking_for_a_divergence(rig: DaemonRig) -> None:
     _running(rig)
-    rig.loop._tracker = _Diverging(rig.loop._tracker)
+    rig.loop.replace_tracker(_Diverging(rig.loop.activity.tracker))
     rig.cycles(1)
     assert rig.state is State.STOPPING
     assert _latched_kinds(rig) == {"controller_diverged"}
@@ -311,8 +311,8 @@ def test_overruns_brake_in_the_cycle_they_are_detected_and_stay_one_category1_st
         assert f.kind == "overruns" and f.cycle == first_bad + 4       # the 5th late cycle
         assert rig.state is State.STOPPING
         # the braking profile began in the detection cycle, before that cycle's law ran
-        assert rig.loop._phase == PHASE_STOPPING and rig.loop._t_profile == f.time_s == rig.clock.now()
-        assert rig.loop._timing.consecutive_bad == 1           # cleared at the fault; this cycle was late
+        assert rig.loop.phase == PHASE_STOPPING and rig.loop.activity.t_profile == f.time_s == rig.clock.now()
+        assert rig.loop.timing.consecutive_bad == 1           # cleared at the fault; this cycle was late
         assert rig.sim.enabled == (True, True, True)
         rig.cycles(20)                                         # still late: the same stop, not power-off
         assert rig.state is State.STOPPING and len(rig.loop.status().faults) == 1
@@ -428,7 +428,7 @@ def test_an_unexpected_controller_exception_is_a_category0_internal_fault(rig):
             raise IndexError("a bug")
 
     _running(rig)
-    rig.loop._tracker = Broken(rig.loop._tracker)
+    rig.loop.replace_tracker(Broken(rig.loop.activity.tracker))
     rig.cycles(1)
     _category0_same_cycle(rig, "internal")
     assert "IndexError: a bug" in rig.loop.status().faults[0].cause
@@ -441,7 +441,7 @@ def test_an_exception_anywhere_in_the_cycle_powers_off_and_answers_the_cycles_re
     def broken(fb):
         raise KeyError("bug")
 
-    rig.loop._position_checks = broken
+    rig.loop.replace_position_checks(broken)
     fut = rig.loop.submit(__import__("daemon.operator").operator.OperatorRequest("stop", source="test"))
     rig.cycles(1)                                    # must not raise
     _category0_same_cycle(rig, "internal")
@@ -500,7 +500,7 @@ def test_a_hold_law_that_raises_while_braking_for_a_divergence_powers_off(rig):
     def failing_hold(q, qd, ref, h):
         raise ControllerError("hold law: singular model")
 
-    rig.loop._holder.step = failing_hold
+    rig.loop.activity.holder.step = failing_hold
     rig.cycles(1)
     assert rig.state is State.FAULT
     assert rig.applied().tolist() == [0.0, 0.0, 0.0] and rig.sim.enabled == (False, False, False)
@@ -508,14 +508,14 @@ def test_a_hold_law_that_raises_while_braking_for_a_divergence_powers_off(rig):
 
 
 def test_a_powered_cycle_without_a_law_output_writes_the_safe_command_and_latches(rig):
-    from daemon import loop as loop_module
+    from daemon.activity import StateChanged
 
     _running(rig)
 
     def law_never_settles(state, now):
-        raise loop_module._StateChanged()
+        raise StateChanged()
 
-    rig.loop._law = law_never_settles
+    rig.loop.activity.law = law_never_settles
     rig.cycles(1)
     _category0_same_cycle(rig, "internal")
     assert "no law output in state RUNNING" in rig.loop.status().faults[0].cause
@@ -545,7 +545,7 @@ def _cycle_body_fails_every_cycle(rig: DaemonRig) -> None:
     def broken_record(**fields):
         raise KeyError("bug")
 
-    rig.loop._sessions.record = broken_record
+    rig.loop.sessions.record = broken_record
 
 
 def test_a_shutdown_finishes_and_flushes_within_a_few_cycles_when_every_cycle_fails(rig):
@@ -571,7 +571,7 @@ def test_a_bug_in_the_fault_path_itself_does_not_escape_the_cycle(rig, broken, m
         raise KeyError("bug in the cycle")
 
     monkeypatch.setattr(rig.loop, broken, bug)      # undone before the rig closes
-    rig.loop._position_checks = broken_checks
+    rig.loop.replace_position_checks(broken_checks)
     rig.cycles(3)                                  # must not raise
     assert rig.state is State.FAULT
     assert rig.applied().tolist() == [0.0, 0.0, 0.0] and rig.sim.enabled == (False, False, False)

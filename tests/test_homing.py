@@ -73,8 +73,8 @@ def test_a_switch_closed_at_the_start_is_left_first():
 
 def _calibrated_by_hand(rig: DaemonRig, drift_rad: tuple = (0.0, 0.0, 0.0)) -> None:
     """Calibrate the incremental rig as a homing would, with a zero that drifted by ``drift_rad``."""
-    rig.loop._offset = [float(q) + d for q, d in zip(rig.sim.q_true, drift_rad)]
-    rig.loop._homed = [True, True, True]
+    rig.loop.measurement.offset = [float(q) + d for q, d in zip(rig.sim.q_true, drift_rad)]
+    rig.loop.measurement.homed = [True, True, True]
 
 
 def test_re_homing_a_joint_whose_zero_drifted_does_not_fault_on_the_old_zero():

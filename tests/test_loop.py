@@ -61,7 +61,7 @@ def test_enable_holds_the_measured_pose_and_status_is_published_each_cycle(rig):
     s2 = rig.loop.status()
     assert s2 is not s1 and s2.cycle == s1.cycle + 1
     assert s2.state == "ENABLED" and s2.homed == (True, True, True)
-    assert np.allclose(rig.loop._profile.sample(0.0)[0], s1.q)
+    assert np.allclose(rig.loop.activity.profile.sample(0.0)[0], s1.q)
     d = s2.to_dict()
     assert d["state"] == "ENABLED" and len(d["q"]) == 3 and d["loop"]["missed_deadlines"] == 0
     rig.cycles(200)
@@ -231,7 +231,7 @@ def test_start_gives_the_hold_law_no_commands_from_before_the_power_on():
         assert rig.request("estop").ok
         assert rig.request("reset").ok
         assert rig.request("start").ok             # the start cycle stepped the hold law once
-        history = list(rig.loop._holder._history)
+        history = list(rig.loop.activity.holder._history)
         assert all(np.all(u == 0.0) for u in history[:-1]) and np.any(history[-1] != 0.0)
     finally:
         rig.close()
@@ -242,10 +242,10 @@ def test_tracking_begins_with_the_hold_laws_commands_in_flight():
     try:
         assert rig.request("start").ok
         assert rig.request("run", trajectory=short_move(rig), controller="pd").ok
-        tracker = rig.loop._tracker
-        rig.run_until(lambda: rig.loop._phase == 2, 300)
+        tracker = rig.loop.activity.tracker
+        rig.run_until(lambda: rig.loop.phase == 2, 300)
         # The hold law's last command is in the tracker's history, not a zero.
-        held = rig.loop._holder._history[-1]
+        held = rig.loop.activity.holder._history[-1]
         assert np.any(held != 0.0) and np.array_equal(tracker._history[0], held)
     finally:
         rig.close()
