@@ -77,7 +77,7 @@ def control_loop(period_s: float, seconds: float, controller: str) -> dict:
     n0 = loop.cycle_count
     t_end = time.monotonic() + seconds
     loop.run(until=lambda: time.monotonic() >= t_end)
-    timing = loop._timing
+    timing = loop.timing
     m = min(timing.n, len(timing.lateness))
     state = loop.state.name
     faults = [f"{f.kind}: {f.cause}" for f in loop.status().faults]

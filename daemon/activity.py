@@ -139,7 +139,7 @@ class Activity:
     def progress(self, now: float) -> float:
         """The homing's or the trajectory's progress, 0..1 (0: neither)."""
         if self.homing is not None:
-            return self.homing._progress()
+            return self.homing.progress()
         if self.trajectory is not None and self.phase == PHASE_TRAJECTORY:
             return min(1.0, max(0.0, (now - self.t_traj0) / self.trajectory.duration_s))
         return 0.0

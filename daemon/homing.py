@@ -98,16 +98,17 @@ class HomingSequence:
                                    min(1.0, self.safety.homing_accel_rad_s2 / max(self.arm.limits.a_max_rad_s2))),
                     t, phase)
 
-    def _progress(self) -> float:
+    def progress(self) -> float:
+        """How far the sequence is, 0..1 (joints done over joints + the ready move)."""
         return min(1.0, self._k / (len(self.order) + 1))
 
     def _step(self, ref: Reference, **kw: object) -> HomingStep:
         self._last_ref = ref
-        return HomingStep(ref, joint=self.joint, progress=self._progress(), **kw)  # type: ignore[arg-type]
+        return HomingStep(ref, joint=self.joint, progress=self.progress(), **kw)  # type: ignore[arg-type]
 
     def _fail(self, ref: Reference, why: str) -> HomingStep:
         self._phase = "failed"
-        return HomingStep(ref, failure=why, joint=self.joint, progress=self._progress())
+        return HomingStep(ref, failure=why, joint=self.joint, progress=self.progress())
 
     def step(self, t: float, q: Sequence[float], qd: Sequence[float], switches: Sequence[bool]) -> HomingStep:
         """The reference for this cycle, given loop time ``t`` [s], the calibrated pose [rad], the
@@ -115,7 +116,7 @@ class HomingSequence:
         h, lim, sf = self.h, self.arm.limits, self.safety
         ref = reference_at(self._profile, t - self._t_profile)
         if self._phase in ("failed", "done"):
-            return HomingStep(ref, done=self._phase == "done", joint=self.joint, progress=self._progress())
+            return HomingStep(ref, done=self._phase == "done", joint=self.joint, progress=self.progress())
         if self._k >= len(self.order):
             if self._phase != "ready":
                 self._start(point_to_point(ref.q, h.ready_pose_rad, lim, name="ready pose",
@@ -188,7 +189,7 @@ class HomingSequence:
                 q_new[j] += shift
                 self._brake_from_ref(Reference(q_new, ref.qd, ref.qdd), t, "zeroed")
                 return HomingStep(self._last_ref, zero_joint=j + 1, offset_rad=h.switch_edge_rad[j],
-                                  joint=j + 1, progress=self._progress())
+                                  joint=j + 1, progress=self.progress())
         elif self._phase == "zeroed" and profile_done:
             self._k += 1
             self._phase = "begin"
