@@ -46,19 +46,29 @@ def inverse(geometry: Geometry, point_m: Sequence[float]) -> np.ndarray:
     if horizontal < 1e-9:
         raise UnreachableError(f"point ({x:.4f}, {y:.4f}, {z:.4f}) m is on the base axis: q1 undefined")
     g = geometry
-    rho = horizontal - g.d1_m
-    zeta = z - g.l1_m
-    d = (rho * rho + zeta * zeta - g.l2_m ** 2 - g.l3_m ** 2) / (2.0 * g.l2_m * g.l3_m)
+    rho, zeta, d = _elbow_cosine(g, horizontal, z)
     if d > 1.0 + 1e-12 or d < -1.0 - 1e-12:
         dist = math.hypot(rho, zeta)
         raise UnreachableError(
             f"point ({x:.4f}, {y:.4f}, {z:.4f}) m is {dist:.4f} m from the shoulder pivot; "
             f"reachable is {abs(g.l2_m - g.l3_m):.4f} to {g.l2_m + g.l3_m:.4f} m")
-    d = min(1.0, max(-1.0, d))
-    q1 = math.atan2(y, x)
-    q3 = -math.acos(d)
-    q2 = math.atan2(zeta, rho) - math.atan2(g.l3_m * math.sin(q3), g.l2_m + g.l3_m * math.cos(q3))
-    return np.array([q1, q2, q3])
+    q3 = -math.acos(min(1.0, max(-1.0, d)))
+    q2 = _shoulder_angle(g, rho, zeta, q3, math.atan2, math.sin, math.cos)
+    return np.array([math.atan2(y, x), q2, q3])
+
+
+def _elbow_cosine(g: Geometry, horizontal: Any, z: Any) -> tuple[Any, Any, Any]:
+    """rho, zeta (C relative to the shoulder pivot A) and cos q3 by the law of cosines: the
+    elbow-up IK's first half, for one point (floats) or many (arrays) alike."""
+    rho = horizontal - g.d1_m
+    zeta = z - g.l1_m
+    return rho, zeta, (rho * rho + zeta * zeta - g.l2_m ** 2 - g.l3_m ** 2) / (2.0 * g.l2_m * g.l3_m)
+
+
+def _shoulder_angle(g: Geometry, rho: Any, zeta: Any, q3: Any, atan2: Callable[[Any, Any], Any],
+                    sin: Callable[[Any], Any], cos: Callable[[Any], Any]) -> Any:
+    """q2 of the elbow-up IK given q3, with math's or numpy's functions (written once)."""
+    return atan2(zeta, rho) - atan2(g.l3_m * sin(q3), g.l2_m + g.l3_m * cos(q3))
 
 
 def _jacobian_terms(g: Geometry, q1: Any, q2: Any, q3: Any, cos: Callable[[Any], Any],
@@ -92,13 +102,11 @@ def inverse_many(geometry: Geometry, points_m: np.ndarray) -> tuple[np.ndarray, 
     x, y, z = p[..., 0], p[..., 1], p[..., 2]
     g = geometry
     horizontal = np.hypot(x, y)
-    rho = horizontal - g.d1_m
-    zeta = z - g.l1_m
-    d = (rho * rho + zeta * zeta - g.l2_m ** 2 - g.l3_m ** 2) / (2.0 * g.l2_m * g.l3_m)
+    rho, zeta, d = _elbow_cosine(g, horizontal, z)
     ok = np.isfinite(p).all(axis=-1) & (horizontal >= 1e-9) & (d <= 1.0 + 1e-12) & (d >= -1.0 - 1e-12)
     d = np.where(ok, np.clip(d, -1.0, 1.0), np.nan)
     q3 = -np.arccos(d)
-    q2 = np.arctan2(zeta, rho) - np.arctan2(g.l3_m * np.sin(q3), g.l2_m + g.l3_m * np.cos(q3))
+    q2 = _shoulder_angle(g, rho, zeta, q3, np.arctan2, np.sin, np.cos)
     q1 = np.where(ok, np.arctan2(y, x), np.nan)
     return np.stack([q1, q2, q3], axis=-1), ok
 
