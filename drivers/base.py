@@ -21,11 +21,12 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import TracebackType
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 from controller.arm import ArmConfig
 
 Vec3 = tuple[float, float, float]
+OptionsT = TypeVar("OptionsT")
 
 #: Names of latched device faults that a :class:`Feedback` may carry.
 DEVICE_FAULTS = frozenset({"estop", "watchdog", "amplifier", "overcurrent", "encoder", "heartbeat"})
@@ -82,6 +83,20 @@ class Command:
     u: Vec3 = (0.0, 0.0, 0.0)
     enable: bool = False
     estop: bool = False
+
+
+def driver_options(cls: type[OptionsT], options: Mapping[str, Any] | OptionsT | None, driver_name: str) -> OptionsT:
+    """A driver's options dataclass ``cls`` from a plain mapping (or an instance passed through).
+
+    Raises:
+        config.ConfigError (a ValueError): an unknown option, a wrong type or a value out of range,
+            naming the option and the driver.
+    """
+    if isinstance(options, cls):
+        return options
+    from config.schema import build
+
+    return build(cls, dict(options or {}), source=f"{driver_name} driver options")
 
 
 #: A command that powers everything off.

@@ -21,10 +21,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from config.schema import build, spec
+from config.schema import spec
 from controller.arm import ArmConfig
 from drivers import can_codec as cc
-from drivers.base import Command, Driver, DriverIOError, DriverTimeout, Feedback
+from drivers.base import Command, Driver, DriverIOError, DriverTimeout, Feedback, driver_options
 
 #: Fault names for the status bits of ENC3_IO.
 _STATUS_FAULTS = ((cc.STATUS_ESTOP_LATCHED, "estop"), (cc.STATUS_WATCHDOG, "watchdog"),
@@ -110,7 +110,7 @@ class DaqCanDriver(Driver):
     def __init__(self, arm: ArmConfig, options: Mapping[str, Any] | None = None,
                  clock: Callable[[], float] | None = None) -> None:
         super().__init__(arm, options, clock)
-        self.options: DaqCanOptions = build(DaqCanOptions, dict(options or {}), source="driver daq-can options")
+        self.options: DaqCanOptions = driver_options(DaqCanOptions, options, "daq-can")
         self._bus: Any = None
         self._notifier: Any = None
         self._router: _FrameRouter | None = None

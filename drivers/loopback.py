@@ -19,9 +19,9 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from config.schema import build, spec
+from config.schema import spec
 from controller.arm import ArmConfig
-from drivers.base import Command, Driver, DriverIOError, DriverTimeout, Feedback
+from drivers.base import Command, Driver, DriverIOError, DriverTimeout, Feedback, driver_options
 from drivers.sim_arm import SimArm, SimArmOptions
 
 
@@ -37,15 +37,8 @@ class LoopbackOptions:
 
 
 def build_options(options: Mapping[str, Any] | LoopbackOptions | None) -> LoopbackOptions:
-    """``LoopbackOptions`` from a plain mapping (or pass one through).
-
-    Raises:
-        config.ConfigError (a ValueError): an unknown option, a wrong type or a value out of range,
-            naming the option.
-    """
-    if isinstance(options, LoopbackOptions):
-        return options
-    return build(LoopbackOptions, options, source="loopback driver options")
+    """``LoopbackOptions`` from a plain mapping (or pass one through); see drivers.base.driver_options."""
+    return driver_options(LoopbackOptions, options, "loopback")
 
 
 class LoopbackDriver(Driver):

@@ -29,10 +29,10 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from config.schema import build, spec
+from config.schema import spec
 from controller.arm import ArmConfig
 from drivers import serial_codec as wire
-from drivers.base import Command, Driver, DriverIOError, DriverTimeout, Feedback, Vec3
+from drivers.base import Command, Driver, DriverIOError, DriverTimeout, Feedback, Vec3, driver_options
 
 
 @dataclass(frozen=True)
@@ -59,14 +59,8 @@ class SerialBoxOptions:
 
 
 def build_options(options: Mapping[str, Any] | SerialBoxOptions | None) -> SerialBoxOptions:
-    """``SerialBoxOptions`` from a plain mapping (or pass one through).
-
-    Raises:
-        config.ConfigError (a ValueError): unknown option, wrong type, out of range, or no port.
-    """
-    if isinstance(options, SerialBoxOptions):
-        return options
-    return build(SerialBoxOptions, options, source="scorbot-serial driver options")
+    """``SerialBoxOptions`` from a plain mapping (or pass one through); see drivers.base.driver_options."""
+    return driver_options(SerialBoxOptions, options, "scorbot-serial")
 
 
 class BoxError(DriverIOError):
