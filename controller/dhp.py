@@ -18,20 +18,15 @@ At each control step k the internal loop (3.5) runs for l = 0 .. l_max-1:
     u = -(1/h) M^ [u_A + K_D s + u_S - Y_D],  Y_D = h (q''_d - Lambda e2),
     u_S = I* (b + sigma) sgn(s),  I*_jj = 1 iff |s_j| >= Phi.
 
-**Fast form.** Within one step the actor's input x_A is fixed, so W_A(l) = alpha W_A(0) + beta S_A and
-u_A follows the scalar recurrence u_A(l+1) = a_A u_A(l) - Gamma_A e_A |S_A|^2 (a_A = 1 - k_A Gamma_A);
-the critic's weights stay in span{W_C(0), S_C0}, so each iteration needs only the 8 critic
-sigmoids at s^(k+1) and two dot products per joint.  The loop runs on Python floats (3 x 8 numpy
-calls cost more than the arithmetic).  tests/test_dhp.py keeps the literal numpy version of 3.5
-and checks this one against it.
+**Compiled.**  The whole internal loop, with both nets' hidden layers, is one numba kernel
+(:func:`_internal_loop`, controller/jit.py says why) that runs the updates literally as written above
+on (3, n) weight arrays; tests/test_dhp.py checks it against a plain numpy transcription of 3.5.
 """
 from __future__ import annotations
 
-import functools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from operator import mul
 
 import numpy as np
 
@@ -40,14 +35,12 @@ from controller import plant_model
 from controller.base import ControlOutput, ControllerDiverged, Reference, TrackingController
 from controller.pd import (TrackingGains, Vec3, mass_rows, pd_base, require_finite, rows, step_inputs, to_u_scale,
                            tracking_errors)
+from controller.jit import kernel
 from controller.plant_model import PlantParams
 from controller.rvfl import RVFLNet
 
 Vec2 = tuple[float, float]
 Vec8 = tuple[float, float, float, float, float, float, float, float]
-#: (u_A, alpha_A, beta_A, alpha_C, beta_C, e_A, e_C) after one inner iteration of one joint.
-_LoopState = tuple[float, float, float, float, float, float, float]
-
 ACTOR_INPUTS = ("1", "s", "e1", "e2", "q_d", "q'_d", "q", "q'")
 CRITIC_INPUTS = ("1", "s")
 
@@ -109,56 +102,74 @@ def supervisory_term(cfg: SupervisoryConfig, s: Vec3) -> tuple[Vec3, tuple[bool,
 
 def predicted_bias(model: PlantParams, q: Sequence[float], qd: Sequence[float], h: float) -> Vec3:
     """Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md 2.4, eq. 8)."""
-    m_inv_b = plant_model.inverse_mass_times(model, q, plant_model.bias_forces(model, q, qd))
+    m_inv_b = plant_model.inverse_mass_bias(model, q, qd)
     return (h * m_inv_b[0], h * m_inv_b[1], h * m_inv_b[2])
 
 
-def _inner_loop_source(n: int) -> str:
-    """Python source of the inner loop of one joint with the n critic sigmoids written out.
+@kernel("int64(float64[::1], float64[::1], float64[::1], float64[:, ::1], float64[:, :, ::1], float64[:, ::1], "
+        "float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64, float64, float64, float64, "
+        "float64, int64, float64[:, ::1])")
+def _internal_loop(s: np.ndarray, y_f: np.ndarray, u_s: np.ndarray, x_a: np.ndarray, d_a: np.ndarray,
+                   c0: np.ndarray, c1: np.ndarray, wa: np.ndarray, wc: np.ndarray, joint: np.ndarray,
+                   gamma: float, k_a: float, k_c: float, stop_a: float, stop_c: float, l_max: int,
+                   out: np.ndarray) -> int:
+    """The internal loop of paper-model.md 3.5 for one control step, in place on ``wa``, ``wc``.
 
-    The arithmetic is that of paper-model.md 3.5 in the fast form of the module docstring; writing
-    the n neurons out (instead of a loop over them) saves about a third of the step time.  The
-    sums run left to right from the first neuron, exactly as a loop would add them.
+    s, y_f, u_s: s(k), Y^_f(k), u_S(k) (3,); x_a: the actor inputs (3, 8); d_a: the actor's input
+    weights with kappa and beta/2 folded in (3, 8, n); c0 + c1 s: the critic's pre-activations
+    (3, n); wa, wc: output weights (3, n), updated; joint: per joint (1 - K_D, Gamma_A, Gamma_C, R)
+    (3, 4).  ``out`` (5, 3) receives u_A (from the final weights), e_A and e_C of the last
+    iteration, and the norms of the final actor and critic weights.  Returns the iterations run.
     """
-    idx = range(n)
-    unpack = lambda name: ", ".join(f"{name}{i}" for i in idx) + ("," if n == 1 else "")  # noqa: E731
-    lines = [
-        "def inner_loop(c0, c1, w, v, offset, u_a, lam0_w, lam0_s, target0, gamma_a_pd, decay_a, k_u_a,",
-        "               k_beta_a, decay_c, lr_c, stop_lam1, stop_c, l_max, gamma, tanh=math.tanh):",
-        f"    {unpack('c0_')} = c0",
-        f"    {unpack('c1_')} = c1",
-        f"    {unpack('w')} = w",
-        f"    {unpack('v')} = v",
-        "    beta_a = 0.0",
-        "    alpha_c = 1.0",
-        "    beta_c = 0.0",
-        "    lam1 = e_c = 0.0",
-        "    below = {}",
-        "    for it in range(l_max):",
-        "        s1 = offset - u_a",  # the predictive model s^(k+1) with the actor of iteration l
-    ]
-    lines += [f"        t{i} = tanh(c0_{i} + c1_{i} * s1)" for i in idx]
-    lines += [
-        "        lam1 = alpha_c * (" + " + ".join(f"w{i} * t{i}" for i in idx) + ") + beta_c * ("
-        + " + ".join(f"v{i} * t{i}" for i in idx) + ")",
-        "        e_c = alpha_c * lam0_w + beta_c * lam0_s - target0 - gamma_a_pd * lam1",
-        "        u_a = decay_a * u_a + k_u_a * lam1",
-        "        beta_a = decay_a * beta_a + k_beta_a * lam1",
-        "        alpha_c *= decay_c",
-        "        beta_c = decay_c * beta_c - lr_c * e_c",
-        "        if -stop_lam1 < lam1 < stop_lam1 and -stop_c < e_c < stop_c:",
-        "            below[it] = (u_a, decay_a ** (it + 1), beta_a, alpha_c, beta_c, -gamma * lam1, e_c)",
-        "    return below, (u_a, decay_a ** l_max, beta_a, alpha_c, beta_c, -gamma * lam1, e_c)",
-    ]
-    return "\n".join(lines) + "\n"
-
-
-@functools.lru_cache(maxsize=None)
-def _inner_loop_kernel(n: int) -> Callable[..., tuple[dict[int, _LoopState], _LoopState]]:
-    """The compiled :func:`_inner_loop_source` for n neurons (once per n)."""
-    namespace: dict[str, object] = {"math": math}
-    exec(compile(_inner_loop_source(n), f"<dhp inner loop, {n} neurons>", "exec"), namespace)  # noqa: S102
-    return namespace["inner_loop"]  # type: ignore[return-value]
+    n = wa.shape[1]
+    s_a = np.empty((3, n))
+    s_c = np.empty((3, n))
+    for j in range(3):
+        for i in range(n):
+            v = 0.0
+            for k in range(x_a.shape[1]):
+                v += x_a[j, k] * d_a[j, k, i]
+            s_a[j, i] = math.tanh(v)
+            s_c[j, i] = math.tanh(c0[j, i] + c1[j, i] * s[j])
+    e_a = np.zeros(3)
+    e_c = np.zeros(3)
+    iterations = 0
+    for _ in range(l_max):
+        iterations += 1
+        below = True
+        for j in range(3):
+            a_pd, lr_a, lr_c, r_j = joint[j, 0], joint[j, 1], joint[j, 2], joint[j, 3]
+            u_a = 0.0
+            for i in range(n):
+                u_a += wa[j, i] * s_a[j, i]
+            s1 = a_pd * s[j] - y_f[j] - u_a - u_s[j]          # the predictive model s^(k+1)
+            lam1 = 0.0
+            lam0 = 0.0
+            for i in range(n):
+                lam1 += wc[j, i] * math.tanh(c0[j, i] + c1[j, i] * s1)
+                lam0 += wc[j, i] * s_c[j, i]
+            e_a[j] = -gamma * lam1                           # "control law improvement"
+            e_c[j] = lam0 - r_j * s[j] - gamma * a_pd * lam1   # "value function determination"
+            for i in range(n):                               # both with the weights of iteration l
+                wa[j, i] = wa[j, i] - e_a[j] * lr_a * s_a[j, i] - k_a * lr_a * wa[j, i]
+                wc[j, i] = wc[j, i] - e_c[j] * lr_c * s_c[j, i] - k_c * lr_c * wc[j, i]
+            below = below and abs(e_a[j]) < stop_a and abs(e_c[j]) < stop_c
+        if below:
+            break
+    for j in range(3):
+        u_a = 0.0
+        norm_a = 0.0
+        norm_c = 0.0
+        for i in range(n):
+            u_a += wa[j, i] * s_a[j, i]
+            norm_a += wa[j, i] * wa[j, i]
+            norm_c += wc[j, i] * wc[j, i]
+        out[0, j] = u_a
+        out[1, j] = e_a[j]
+        out[2, j] = e_c[j]
+        out[3, j] = math.sqrt(norm_a)
+        out[4, j] = math.sqrt(norm_c)
+    return iterations
 
 
 class DHPController(TrackingController):
@@ -186,44 +197,34 @@ class DHPController(TrackingController):
             self._critics.append(RVFLNet.random(rng, len(CRITIC_INPUTS), n, config.input_weight_range,
                                                 config.kappa_critic, config.beta))
         half_beta = 0.5 * config.beta
-        # S_A of the three joints at once: tanh(x_raw(24) @ DA_eff(24x24)), with kappa and beta/2
-        # folded into the fixed input weights of a block-diagonal matrix.
-        n_in = len(ACTOR_INPUTS)
-        self._da_eff = np.zeros((3 * n_in, 3 * n))
-        for j, a in enumerate(self._actors):
-            self._da_eff[j * n_in:(j + 1) * n_in, j * n:(j + 1) * n] = a.input_weights * (a.kappa * half_beta)[:, None]
+        # kappa and beta/2 folded into the fixed input weights: S = tanh(x_raw . D_eff).
+        self._da_eff = np.ascontiguousarray(
+            [a.input_weights * (a.kappa * half_beta)[:, None] for a in self._actors], dtype=np.float64)
         # The critic's pre-activation at s is c0_i + c1_i s.
-        self._c0 = [(c.input_weights[0] * (c.kappa[0] * half_beta)).tolist() for c in self._critics]
-        self._c1 = [(c.input_weights[1] * (c.kappa[1] * half_beta)).tolist() for c in self._critics]
-        # Per-joint constants of the inner loop: a = 1 - K_D, gamma a, Gamma_A, Gamma_C, the decays
-        # 1 - k Gamma of the regularisation, and R.
-        self._loop_constants = [
-            (1.0 - config.gains.k_d[j], config.gamma * (1.0 - config.gains.k_d[j]),
-             config.learning_rate_actor[j], config.learning_rate_critic[j],
-             1.0 - config.k_actor * config.learning_rate_actor[j],
-             1.0 - config.k_critic * config.learning_rate_critic[j], config.r[j])
-            for j in range(3)]
-        self._kernel = _inner_loop_kernel(n)
-        self._wa: list[list[float]] = [[0.0] * n for _ in range(3)]
-        self._wc: list[list[float]] = [[0.0] * n for _ in range(3)]
+        self._c0 = np.array([c.input_weights[0] * (c.kappa[0] * half_beta) for c in self._critics])
+        self._c1 = np.array([c.input_weights[1] * (c.kappa[1] * half_beta) for c in self._critics])
+        # Per joint: a = 1 - K_D, Gamma_A, Gamma_C, R.
+        self._joint = np.array([(1.0 - config.gains.k_d[j], config.learning_rate_actor[j],
+                                 config.learning_rate_critic[j], config.r[j]) for j in range(3)])
+        self._wa = np.zeros((3, n))
+        self._wc = np.zeros((3, n))
 
     # ------------------------------------------------------------------ weights
 
     def reset(self) -> None:
-        n = self.config.n_neurons
-        self._wa = [[0.0] * n for _ in range(3)]
-        self._wc = [[0.0] * n for _ in range(3)]
+        self._wa = np.zeros((3, self.config.n_neurons))
+        self._wc = np.zeros((3, self.config.n_neurons))
 
     def weights(self) -> dict[str, np.ndarray]:
         """``actor`` and ``critic`` output weights, each of shape (3, n_neurons) (row j = joint j+1)."""
-        return {"actor": np.array(self._wa), "critic": np.array(self._wc)}
+        return {"actor": self._wa.copy(), "critic": self._wc.copy()}
 
     def weight_trace(self) -> np.ndarray:
-        return np.array(self._wa + self._wc).ravel()
+        return np.concatenate((self._wa.ravel(), self._wc.ravel()))
 
     def networks(self) -> tuple[list[RVFLNet], list[RVFLNet]]:
         """The actor and critic nets of joints 1-3 (fixed D, kappa, beta) with the current output weights."""
-        for net, w in zip(self._actors + self._critics, self._wa + self._wc):
+        for net, w in zip(self._actors + self._critics, [*self._wa, *self._wc]):
             net.output_weights = np.array(w)
         return self._actors, self._critics
 
@@ -243,8 +244,8 @@ class DHPController(TrackingController):
         norms = np.concatenate((np.linalg.norm(wa, axis=1), np.linalg.norm(wc, axis=1)))
         if norms.max() > self.config.weight_bound:
             raise ValueError(f"a weight norm {norms.max():g} exceeds weight_bound {self.config.weight_bound:g}")
-        self._wa = wa.tolist()
-        self._wc = wc.tolist()
+        self._wa = np.ascontiguousarray(wa)
+        self._wc = np.ascontiguousarray(wc)
 
     # ------------------------------------------------------------------ step
 
@@ -258,35 +259,15 @@ class DHPController(TrackingController):
         require_finite("predicted Y_f", y_f)
         u_s, active = supervisory_term(cfg.supervisory, s)
 
-        # Fixed within the step: the actor's hidden outputs S_A and the critic's S_C0 at s(k).
-        x_a = []
-        for j in range(3):
-            x_a += (1.0, s[j], err.e[j], err.e2[j], x.q_d[j], x.qd_d[j], x.q[j], x.qd[j])
-        s_a_all = np.tanh(np.array(x_a) @ self._da_eff).tolist()
-        n = cfg.n_neurons
-        tanh = math.tanh
-        s_a, s_c0, runs = [], [], []
-        for j in range(3):
-            s_a.append(s_a_all[j * n:(j + 1) * n])
-            s_c0.append([tanh(c0 + c1 * s[j]) for c0, c1 in zip(self._c0[j], self._c1[j])])
-            runs.append(self._inner_loop(j, s[j], y_f[j] + u_s[j], s_a[j], s_c0[j]))
-        # The loop stops at the first iteration in which every joint's errors are below the limits;
-        # otherwise after l_max iterations.
-        stops = set(runs[0][0]).intersection(runs[1][0], runs[2][0])
-        if stops:
-            last = min(stops)
-            states = [run[0][last] for run in runs]
-        else:
-            last = cfg.l_max - 1
-            states = [run[1] for run in runs]
-
-        wa, wc = [], []
-        for j, (_, alpha_a, beta_a, alpha_c, beta_c, _, _) in enumerate(states):
-            wa.append([alpha_a * w + beta_a * v for w, v in zip(self._wa[j], s_a[j])])
-            wc.append([alpha_c * w + beta_c * v for w, v in zip(self._wc[j], s_c0[j])])
-        norms = [math.hypot(*w) for w in wa + wc]
+        x_a = np.array([(1.0, s[j], err.e[j], err.e2[j], x.q_d[j], x.qd_d[j], x.q[j], x.qd[j]) for j in range(3)])
+        wa, wc = self._wa.copy(), self._wc.copy()
+        out = np.empty((5, 3))
+        iterations = _internal_loop(np.array(s), np.array(y_f), np.array(u_s), x_a, self._da_eff, self._c0,
+                                    self._c1, wa, wc, self._joint, cfg.gamma, cfg.k_actor, cfg.k_critic,
+                                    cfg.stop_actor_error, cfg.stop_critic_error, cfg.l_max, out)
+        norms = out[3:].ravel().tolist()   # actor joints 1-3, then critic joints 1-3
         self._check_weights(norms)
-        u_a = [st[0] for st in states]
+        u_a = out[0].tolist()
         require_finite("actor output u_A", u_a)
 
         m = mass_rows(self.model, x.q)
@@ -296,37 +277,11 @@ class DHPController(TrackingController):
         u = [big_a[j] + big_pd[j] + big_s[j] + big_d[j] for j in range(3)]
         require_finite("u", u)
         self._wa, self._wc = wa, wc  # commit the learning only once everything is known to be sound
-        u_arr, a_arr, pd_arr, s_arr, d_arr, e_arr, e2_arr, s_err_arr, ea_arr, ec_arr = rows(
-            u, big_a, big_pd, big_s, big_d, err.e, err.e2, s, [st[5] for st in states], [st[6] for st in states])
+        u_arr, a_arr, pd_arr, s_arr, d_arr, e_arr, e2_arr, s_err_arr = rows(
+            u, big_a, big_pd, big_s, big_d, err.e, err.e2, s)
         return ControlOutput(u=u_arr, U_A=a_arr, U_PD=pd_arr, U_S=s_arr, U_D=d_arr, e=e_arr, e2=e2_arr,
-                             s=s_err_arr, actor_error=ea_arr, critic_error=ec_arr, iterations=last + 1,
+                             s=s_err_arr, actor_error=out[1], critic_error=out[2], iterations=iterations,
                              weight_norms=np.array(norms), supervisory_active=np.array(active))
-
-    def _inner_loop(self, j: int, s_j: float, bias_j: float, s_a: list[float], s_c0: list[float]
-                    ) -> tuple[dict[int, _LoopState], _LoopState]:
-        """All l_max iterations of joint j (the joints are independent inside the loop; only the
-        stop rule couples them).
-
-        A state is, after the update of iteration l: (u_A, alpha_A, beta_A, alpha_C, beta_C, e_A, e_C)
-        with W_A = alpha_A W_A(0) + beta_A S_A and W_C = alpha_C W_C(0) + beta_C S_C0.  Returns the
-        states of the iterations whose errors were below the stop limits (only there can the loop
-        stop) by iteration, and the state after the last iteration.  ``bias_j`` is Y^_fj + u_Sj.
-        """
-        a_pd, gamma_a_pd, lr_a, lr_c, decay_a, decay_c, r_j = self._loop_constants[j]
-        cfg = self.config
-        gamma = cfg.gamma
-        wc0 = self._wc[j]
-        sa2 = sum(map(mul, s_a, s_a))
-        k_beta_a = lr_a * gamma  # -e_A Gamma_A = gamma Gamma_A lambda1: the actor's step along S_A ...
-        return self._kernel(
-            self._c0[j], self._c1[j], wc0, s_c0,
-            a_pd * s_j - bias_j,                     # s^(k+1) = this - u_A
-            sum(map(mul, self._wa[j], s_a)),         # u_A(0)
-            sum(map(mul, wc0, s_c0)),                # W_C(0) . S_C0
-            sum(map(mul, s_c0, s_c0)),               # |S_C0|^2
-            r_j * s_j, gamma_a_pd, decay_a, k_beta_a * sa2, k_beta_a, decay_c, lr_c,
-            cfg.stop_actor_error / gamma,            # |e_A| < stop  <=>  |lambda1| < stop / gamma
-            cfg.stop_critic_error, cfg.l_max, gamma)
 
     def _check_weights(self, norms: list[float]) -> None:
         if max(norms) <= self.config.weight_bound and math.isfinite(sum(norms)):

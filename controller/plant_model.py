@@ -11,8 +11,10 @@ Units: q [rad], q' [rad/s], q'' [rad/s^2], u and tau_d in the normalised drive s
 (paper-model.md 1.5: +-1 is about +-10 V at the DAC).  ``p`` holds identified lumped
 coefficients, not masses and lengths.
 
-The hot paths work on Python floats (3x3 numpy calls cost more than the arithmetic); the public
-functions accept any length-3 sequence and return ``numpy.ndarray`` where that is the natural type.
+The hot paths (the model terms, forward dynamics and the RK4 loop) are numba kernels compiled at
+import (controller/jit.py): the same Python source, on a float64 coefficient array; the public
+functions accept any length-3 sequence and return float tuples or ``numpy.ndarray`` where that is
+the natural type.
 """
 from __future__ import annotations
 
@@ -22,6 +24,8 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+
+from controller.jit import kernel
 
 GRAVITY_M_S2 = 9.81
 
@@ -63,6 +67,18 @@ class PlantParams:
             c = _Coeffs.of(self)
             object.__setattr__(self, "_coeffs", c)
         return c
+
+    @property
+    def coefficient_array(self) -> np.ndarray:
+        """:attr:`coefficients` as the float64 array the compiled kernels take (cached; treat it as
+        read-only: numba types a read-only array differently, so the flag is not set)."""
+        a = self.__dict__.get("_coeff_array")
+        if a is None:
+            c = self.coefficients
+            a = np.array((c.i1, c.i2, c.i3, c.i4, c.m22x, c.m33x, c.gga, c.ggb, *c.visc, *c.coul,
+                          c.i23, c.i4x2, c.m33), dtype=np.float64)
+            object.__setattr__(self, "_coeff_array", a)
+        return a
 
     def scaled(self, factor: float) -> "PlantParams":
         """Every p multiplied by ``factor`` (model-error studies: 1.2 is a 20 % error)."""
@@ -118,39 +134,49 @@ def _sgn(x: float) -> float:
     return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
 
 
-def _mass_entries(c: _Coeffs, c2: float, c23: float, c3: float) -> tuple[float, float, float, float]:
+# --------------------------------------------------------------------------- compiled hot path
+# The coefficient array (PlantParams.coefficient_array) holds _Coeffs in this order:
+_C_I1, _C_I2, _C_I3, _C_I4, _C_M22X, _C_M33X, _C_GGA, _C_GGB = range(8)
+_C_VISC, _C_COUL = 8, 11            # three entries each
+_C_I23, _C_I4X2, _C_M33 = 14, 15, 16
+N_COEFFICIENTS = 17
+
+
+@kernel("UniTuple(float64, 4)(float64[::1], float64, float64, float64)")
+def _mass_entries(c: np.ndarray, c2: float, c23: float, c3: float) -> tuple[float, float, float, float]:
     """M11, M22, M23 (= M32), M33 from cos q2, cos(q2 + q3), cos q3; every other entry is zero."""
-    m11 = c.i1 + c.i2 * c2 * c2 + c.i3 * c23 * c23 + c.i4x2 * c2 * c23
-    m22 = c.i23 + c.i4x2 * c3 + c.m22x
-    m23 = c.i3 + c.i4 * c3
-    return m11, m22, m23, c.m33
+    m11 = c[_C_I1] + c[_C_I2] * c2 * c2 + c[_C_I3] * c23 * c23 + c[_C_I4X2] * c2 * c23
+    m22 = c[_C_I23] + c[_C_I4X2] * c3 + c[_C_M22X]
+    m23 = c[_C_I3] + c[_C_I4] * c3
+    return m11, m22, m23, c[_C_M33]
 
 
-def _mass_at(c: _Coeffs, q: Sequence[float]) -> tuple[float, float, float, float]:
-    q2, q3 = q[1], q[2]
+@kernel("UniTuple(float64, 4)(float64[::1], float64, float64)")
+def _mass_at(c: np.ndarray, q2: float, q3: float) -> tuple[float, float, float, float]:
     return _mass_entries(c, math.cos(q2), math.cos(q2 + q3), math.cos(q3))
 
 
-def _bias(c: _Coeffs, q2: float, q3: float, c2: float, c23: float,
+@kernel("UniTuple(float64, 3)(float64[::1], float64, float64, float64, float64, float64, float64, float64)")
+def _bias(c: np.ndarray, q2: float, q3: float, c2: float, c23: float,
           v1: float, v2: float, v3: float) -> tuple[float, float, float]:
     """C(q, q') q' + F(q') + G(q) (paper-model.md 1.3), given cos q2 and cos(q2 + q3)."""
     s3 = math.sin(q3)
     s23 = math.sin(q2 + q3)
     t2 = 2.0 * q2
-    a = c.i2 * math.sin(t2) + c.i3 * math.sin(t2 + 2.0 * q3) + c.i4x2 * math.sin(t2 + q3)
-    b = (c.i3 * c23 + c.i4 * c2) * s23
-    p4s3 = c.i4 * s3
-    visc, coul = c.visc, c.coul
-    # sgn(v) written out: this runs 40 times per simulated 10 ms
-    f1 = visc[0] * v1 + coul[0] * (1.0 if v1 > 0.0 else (-1.0 if v1 < 0.0 else 0.0))
-    f2 = visc[1] * v2 + coul[1] * (1.0 if v2 > 0.0 else (-1.0 if v2 < 0.0 else 0.0))
-    f3 = visc[2] * v3 + coul[2] * (1.0 if v3 > 0.0 else (-1.0 if v3 < 0.0 else 0.0))
-    g3 = c.ggb * c23
+    i3, i4 = c[_C_I3], c[_C_I4]
+    a = c[_C_I2] * math.sin(t2) + i3 * math.sin(t2 + 2.0 * q3) + c[_C_I4X2] * math.sin(t2 + q3)
+    b = (i3 * c23 + i4 * c2) * s23
+    p4s3 = i4 * s3
+    f1 = c[_C_VISC] * v1 + c[_C_COUL] * (1.0 if v1 > 0.0 else (-1.0 if v1 < 0.0 else 0.0))
+    f2 = c[_C_VISC + 1] * v2 + c[_C_COUL + 1] * (1.0 if v2 > 0.0 else (-1.0 if v2 < 0.0 else 0.0))
+    f3 = c[_C_VISC + 2] * v3 + c[_C_COUL + 2] * (1.0 if v3 > 0.0 else (-1.0 if v3 < 0.0 else 0.0))
+    g3 = c[_C_GGB] * c23
     return (-v1 * (a * v2 + 2.0 * b * v3) + f1,
-            0.5 * a * v1 * v1 - p4s3 * (2.0 * v2 * v3 + v3 * v3) + f2 + (c.gga * c2 + g3),
+            0.5 * a * v1 * v1 - p4s3 * (2.0 * v2 * v3 + v3 * v3) + f2 + (c[_C_GGA] * c2 + g3),
             b * v1 * v1 + p4s3 * v2 * v2 + f3 + g3)
 
 
+@kernel("UniTuple(float64, 3)(UniTuple(float64, 4), float64, float64, float64)")
 def _solve(m: tuple[float, float, float, float], r1: float, r2: float, r3: float) -> tuple[float, float, float]:
     """M^-1 r using the block structure of M (joint 1 decoupled, a 2x2 block for joints 2-3)."""
     m11, m22, m23, m33 = m
@@ -158,21 +184,95 @@ def _solve(m: tuple[float, float, float, float], r1: float, r2: float, r3: float
     return r1 / m11, (m33 * r2 - m23 * r3) / det, (m22 * r3 - m23 * r2) / det
 
 
-def _accel(c: _Coeffs, q2: float, q3: float, v1: float, v2: float, v3: float,
+@kernel("UniTuple(float64, 3)(float64[::1], float64, float64, float64, float64, float64, "
+        "float64, float64, float64, float64, float64, float64)")
+def _accel(c: np.ndarray, q2: float, q3: float, v1: float, v2: float, v3: float,
            w1: float, w2: float, w3: float, t1: float, t2: float, t3: float) -> tuple[float, float, float]:
-    """q'' = M^-1 (w - bias - t) on floats: the one hot path of the model (RK4 calls it 4 times a
-    step).  t = 0.0 when there is no disturbance (x - 0.0 is x to the bit)."""
+    """q'' = M^-1 (w - bias - t): the one hot path of the model (RK4 calls it 4 times a step).
+    t = 0.0 when there is no disturbance (x - 0.0 is x to the bit)."""
     c2 = math.cos(q2)
     c23 = math.cos(q2 + q3)
     b1, b2, b3 = _bias(c, q2, q3, c2, c23, v1, v2, v3)
     return _solve(_mass_entries(c, c2, c23, math.cos(q3)), w1 - b1 - t1, w2 - b2 - t2, w3 - b3 - t3)
 
 
+@kernel("UniTuple(float64, 3)(float64[::1], float64, float64, float64, float64, float64)")
+def _inverse_mass_bias(c: np.ndarray, q2: float, q3: float, v1: float, v2: float, v3: float
+                       ) -> tuple[float, float, float]:
+    """M^-1 (C q' + F + G): the controllers' Y^_f / h."""
+    c2 = math.cos(q2)
+    c23 = math.cos(q2 + q3)
+    b1, b2, b3 = _bias(c, q2, q3, c2, c23, v1, v2, v3)
+    return _solve(_mass_entries(c, c2, c23, math.cos(q3)), b1, b2, b3)
+
+
+@kernel("int64(float64[::1], float64[::1], float64[::1], float64[::1], float64, int64, float64[::1], "
+        "float64[::1], float64[::1])")
+def _rk4_run(c: np.ndarray, x: np.ndarray, w: np.ndarray, t: np.ndarray, dt: float, n: int,
+             lo: np.ndarray, hi: np.ndarray, out: np.ndarray) -> int:
+    """Up to ``n`` classic RK4 steps of ``dt`` from state x = (q1, q2, q3, q'1, q'2, q'3), drive
+    w and disturbance t held.  Stops after the first step that leaves the open box lo < q < hi
+    (an end stop: the caller constrains that step).  ``out[:6]`` is the state before the last
+    step taken, ``out[6:]`` the state after it.  Returns the steps taken, negated if the last
+    one left the box."""
+    q1, q2, q3, v1, v2, v3 = x[0], x[1], x[2], x[3], x[4], x[5]
+    w1, w2, w3 = w[0], w[1], w[2]
+    t1, t2, t3 = t[0], t[1], t[2]
+    hd = 0.5 * dt
+    s = dt / 6.0
+    taken = 0
+    outside = False
+    for _ in range(n):
+        out[0], out[1], out[2], out[3], out[4], out[5] = q1, q2, q3, v1, v2, v3
+        a1, a2, a3 = _accel(c, q2, q3, v1, v2, v3, w1, w2, w3, t1, t2, t3)
+        k21, k22, k23 = v1 + hd * a1, v2 + hd * a2, v3 + hd * a3
+        b1, b2, b3 = _accel(c, q2 + hd * v2, q3 + hd * v3, k21, k22, k23, w1, w2, w3, t1, t2, t3)
+        k31, k32, k33 = v1 + hd * b1, v2 + hd * b2, v3 + hd * b3
+        c1, c2, c3 = _accel(c, q2 + hd * k22, q3 + hd * k23, k31, k32, k33, w1, w2, w3, t1, t2, t3)
+        k41, k42, k43 = v1 + dt * c1, v2 + dt * c2, v3 + dt * c3
+        d1, d2, d3 = _accel(c, q2 + dt * k32, q3 + dt * k33, k41, k42, k43, w1, w2, w3, t1, t2, t3)
+        q1, q2, q3, v1, v2, v3 = (q1 + s * (v1 + 2 * k21 + 2 * k31 + k41),
+                                  q2 + s * (v2 + 2 * k22 + 2 * k32 + k42),
+                                  q3 + s * (v3 + 2 * k23 + 2 * k33 + k43),
+                                  v1 + s * (a1 + 2 * b1 + 2 * c1 + d1),
+                                  v2 + s * (a2 + 2 * b2 + 2 * c2 + d2),
+                                  v3 + s * (a3 + 2 * b3 + 2 * c3 + d3))
+        taken += 1
+        if not (lo[0] < q1 < hi[0] and lo[1] < q2 < hi[1] and lo[2] < q3 < hi[2]):
+            outside = True
+            break
+    out[6], out[7], out[8], out[9], out[10], out[11] = q1, q2, q3, v1, v2, v3
+    return -taken if outside else taken
+
+
+_NO_BOX_LO = np.full(3, -np.inf)
+_NO_BOX_HI = np.full(3, np.inf)
+
+
+def rk4_run(params: PlantParams, x: np.ndarray, u: np.ndarray, dt: float, n: int,
+            lo: np.ndarray = _NO_BOX_LO, hi: np.ndarray = _NO_BOX_HI,
+            tau_d: np.ndarray | None = None) -> tuple[int, np.ndarray]:
+    """Up to ``n`` RK4 steps of ``dt`` [s] from x = (q [rad], q' [rad/s]) with u [-] (and tau_d)
+    held, stopping after the first step that leaves lo < q < hi (the simulated arm's end stops).
+
+    Returns (steps taken, negated if the last step left the box; a (12,) array: the state before
+    the last step, then after it).  Every array argument is float64 and contiguous.
+    """
+    out = np.empty(12)
+    t = _ZERO3_ARRAY if tau_d is None else tau_d
+    taken = _rk4_run(params.coefficient_array, x, u, t, dt, n, lo, hi, out)
+    return taken, out
+
+
+_ZERO3_ARRAY = np.zeros(3)
+
+
 def accel(params: PlantParams, q: Sequence[float], qd: Sequence[float], u: Sequence[float],
           tau_d: Sequence[float] | None = None) -> tuple[float, float, float]:
     """Forward dynamics q'' = M^-1 (u - C q' - F - G - tau_d) as a float tuple (the fast path)."""
     t1, t2, t3 = (0.0, 0.0, 0.0) if tau_d is None else tau_d
-    return _accel(params.coefficients, q[1], q[2], qd[0], qd[1], qd[2], u[0], u[1], u[2], t1, t2, t3)
+    return _accel(params.coefficient_array, float(q[1]), float(q[2]), float(qd[0]), float(qd[1]), float(qd[2]),
+                  float(u[0]), float(u[1]), float(u[2]), float(t1), float(t2), float(t3))
 
 
 def forward_dynamics(params: PlantParams, q: Sequence[float], qd: Sequence[float], u: Sequence[float],
@@ -183,19 +283,25 @@ def forward_dynamics(params: PlantParams, q: Sequence[float], qd: Sequence[float
 
 def mass_matrix(params: PlantParams, q: Sequence[float]) -> np.ndarray:
     """M(q), 3x3, symmetric positive definite for the nominal parameters under H2 and H1."""
-    m11, m22, m23, m33 = _mass_at(params.coefficients, q)
+    m11, m22, m23, m33 = _mass_at(params.coefficient_array, float(q[1]), float(q[2]))
     return np.array([[m11, 0.0, 0.0], [0.0, m22, m23], [0.0, m23, m33]])
 
 
 def mass_times(params: PlantParams, q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
     """M(q) v as a float tuple."""
-    m11, m22, m23, m33 = _mass_at(params.coefficients, q)
+    m11, m22, m23, m33 = _mass_at(params.coefficient_array, float(q[1]), float(q[2]))
     return m11 * v[0], m22 * v[1] + m23 * v[2], m23 * v[1] + m33 * v[2]
 
 
 def inverse_mass_times(params: PlantParams, q: Sequence[float], v: Sequence[float]) -> tuple[float, float, float]:
     """M(q)^-1 v as a float tuple."""
-    return _solve(_mass_at(params.coefficients, q), v[0], v[1], v[2])
+    return _solve(_mass_at(params.coefficient_array, float(q[1]), float(q[2])), float(v[0]), float(v[1]), float(v[2]))
+
+
+def inverse_mass_bias(params: PlantParams, q: Sequence[float], qd: Sequence[float]) -> tuple[float, float, float]:
+    """M(q)^-1 (C(q, q') q' + F(q') + G(q)) as a float tuple (the controllers' Y^_f / h)."""
+    return _inverse_mass_bias(params.coefficient_array, float(q[1]), float(q[2]),
+                              float(qd[0]), float(qd[1]), float(qd[2]))
 
 
 def coriolis_matrix(params: PlantParams, q: Sequence[float], qd: Sequence[float]) -> np.ndarray:
@@ -228,8 +334,9 @@ def gravity(params: PlantParams, q: Sequence[float]) -> np.ndarray:
 
 def bias_forces(params: PlantParams, q: Sequence[float], qd: Sequence[float]) -> tuple[float, float, float]:
     """C(q, q') q' + F(q') + G(q) as a float tuple."""
-    q2, q3 = q[1], q[2]
-    return _bias(params.coefficients, q2, q3, math.cos(q2), math.cos(q2 + q3), qd[0], qd[1], qd[2])
+    q2, q3 = float(q[1]), float(q[2])
+    return _bias(params.coefficient_array, q2, q3, math.cos(q2), math.cos(q2 + q3),
+                 float(qd[0]), float(qd[1]), float(qd[2]))
 
 
 def kinetic_energy(params: PlantParams, q: Sequence[float], qd: Sequence[float]) -> float:
@@ -267,41 +374,16 @@ def rk4_step(params: PlantParams, q: Sequence[float], qd: Sequence[float], u: Se
     """
     if substeps < 1:
         raise ValueError("substeps must be at least 1")
-    x = (float(q[0]), float(q[1]), float(q[2]), float(qd[0]), float(qd[1]), float(qd[2]))
-    w = (float(u[0]), float(u[1]), float(u[2]))
-    t = (0.0, 0.0, 0.0) if tau_d is None else (float(tau_d[0]), float(tau_d[1]), float(tau_d[2]))
-    c = params.coefficients
-    dt = h / substeps
-    for _ in range(substeps):
-        x = _rk4(c, x, w, t, dt)
-    return np.array(x[:3]), np.array(x[3:])
+    x = np.array((q[0], q[1], q[2], qd[0], qd[1], qd[2]), dtype=np.float64)
+    w = np.array((u[0], u[1], u[2]), dtype=np.float64)
+    t = None if tau_d is None else np.array((tau_d[0], tau_d[1], tau_d[2]), dtype=np.float64)
+    _, out = rk4_run(params, x, w, h / substeps, substeps, tau_d=t)
+    return out[6:9], out[9:12]
 
 
 def rk4_floats(params: PlantParams, x: tuple[float, float, float, float, float, float],
                u: tuple[float, float, float], dt: float) -> tuple[float, float, float, float, float, float]:
     """One classic RK4 step of ``dt`` seconds on the state x = (q1, q2, q3, q'1, q'2, q'3) as
-    floats, u [-] held, no disturbance: the same numbers as ``rk4_step(..., dt, substeps=1)``
-    without the arrays (the simulated arm calls it ten times per simulated 10 ms)."""
-    return _rk4(params.coefficients, x, u, (0.0, 0.0, 0.0), dt)
-
-
-def _rk4(c: _Coeffs, x: tuple[float, ...], w: tuple[float, float, float], t: tuple[float, float, float],
-         dt: float) -> tuple[float, float, float, float, float, float]:
-    q1, q2, q3, v1, v2, v3 = x
-    w1, w2, w3 = w
-    t1, t2, t3 = t
-    hd = 0.5 * dt
-    a1, a2, a3 = _accel(c, q2, q3, v1, v2, v3, w1, w2, w3, t1, t2, t3)
-    k21, k22, k23 = v1 + hd * a1, v2 + hd * a2, v3 + hd * a3
-    b1, b2, b3 = _accel(c, q2 + hd * v2, q3 + hd * v3, k21, k22, k23, w1, w2, w3, t1, t2, t3)
-    k31, k32, k33 = v1 + hd * b1, v2 + hd * b2, v3 + hd * b3
-    c1, c2, c3 = _accel(c, q2 + hd * k22, q3 + hd * k23, k31, k32, k33, w1, w2, w3, t1, t2, t3)
-    k41, k42, k43 = v1 + dt * c1, v2 + dt * c2, v3 + dt * c3
-    d1, d2, d3 = _accel(c, q2 + dt * k32, q3 + dt * k33, k41, k42, k43, w1, w2, w3, t1, t2, t3)
-    s = dt / 6.0
-    return (q1 + s * (v1 + 2 * k21 + 2 * k31 + k41),
-            q2 + s * (v2 + 2 * k22 + 2 * k32 + k42),
-            q3 + s * (v3 + 2 * k23 + 2 * k33 + k43),
-            v1 + s * (a1 + 2 * b1 + 2 * c1 + d1),
-            v2 + s * (a2 + 2 * b2 + 2 * c2 + d2),
-            v3 + s * (a3 + 2 * b3 + 2 * c3 + d3))
+    floats, u [-] held, no disturbance: the same numbers as ``rk4_step(..., dt, substeps=1)``."""
+    _, out = rk4_run(params, np.array(x, dtype=np.float64), np.array(u, dtype=np.float64), dt, 1)
+    return tuple(out[6:].tolist())  # type: ignore[return-value]

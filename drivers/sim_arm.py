@@ -188,6 +188,7 @@ class SimArm:
         lim = arm.limits
         self._lo = tuple(float(v) for v in lim.hard_min_rad)
         self._hi = tuple(float(v) for v in lim.hard_max_rad)
+        self._lo_array, self._hi_array = np.array(self._lo), np.array(self._hi)  # for the compiled RK4
         self._q = [min(self._hi[j], max(self._lo[j], float(options.initial_q_rad[j]))) for j in range(3)]
         self._qd = [0.0, 0.0, 0.0]
         self._t = float(t0_s)
@@ -459,24 +460,31 @@ class SimArm:
     def _integrate(self, span_s: float) -> None:
         n = max(1, math.ceil(span_s / self.options.step_s - 1e-9))
         dt = span_s / n
-        lo1, lo2, lo3 = self._lo
-        hi1, hi2, hi3 = self._hi
-        x = (*self._q, *self._qd)
-        u = tuple(self._applied)
-        for _ in range(n):
-            x0 = x
-            x = plant_model.rk4_floats(self._params, x0, u, dt)  # type: ignore[arg-type]
+        x = np.array(self._q + self._qd, dtype=np.float64)
+        u = np.array(self._applied, dtype=np.float64)
+        while n > 0:
             stalled = self.faults.stalled
-            if (lo1 < x[0] < hi1 and lo2 < x[1] < hi2 and lo3 < x[2] < hi3
-                    and not (stalled[0] or stalled[1] or stalled[2])):
-                # Free motion: no end stop, no locked rotor, so no joint is stalled and the
-                # over-current timers restart (what _constrain does, without the lists).
+            if stalled[0] or stalled[1] or stalled[2]:
+                # A locked rotor: one step at a time, each constrained (fault injection only).
+                taken, out = plant_model.rk4_run(self._params, x, u, dt, 1)
+                taken = -1
+            else:
+                # Free motion until a joint reaches an end stop (the compiled loop stops there).
+                taken, out = plant_model.rk4_run(self._params, x, u, dt, n, self._lo_array, self._hi_array)
+            steps = abs(taken)
+            if taken > 0 or steps > 1:
+                # At least one free step: no joint was stalled, so the over-current timers restart
+                # (what _constrain does, without the lists).
                 if self._stall_time_s[0] or self._stall_time_s[1] or self._stall_time_s[2]:
                     self._stall_time_s = [0.0, 0.0, 0.0]
-                continue
-            x = self._constrain(x0, x, dt)
-            u = tuple(self._applied)     # an over-current trip zeroes the output at once
-        self._q, self._qd = list(x[:3]), list(x[3:])
+            if taken < 0:
+                x = np.array(self._constrain(tuple(out[:6].tolist()), tuple(out[6:].tolist()), dt),
+                             dtype=np.float64)
+                u = np.array(self._applied, dtype=np.float64)  # an over-current trip zeroes the output at once
+            else:
+                x = out[6:]
+            n -= steps
+        self._q, self._qd = x[:3].tolist(), x[3:].tolist()
 
     def _constrain(self, x0: tuple[float, ...], x: tuple[float, ...], dt: float) -> tuple[float, ...]:
         """Locked rotors and rigid, inelastic end stops after one RK4 step from state ``x0`` to

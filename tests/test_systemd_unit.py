@@ -67,6 +67,26 @@ def test_unit_keeps_the_settings_the_daemon_relies_on() -> None:
         assert s[key] in (["strict"], ["yes"]), key
     # Settings that would break the real-time loop or the hardware must stay off.
     assert "RestrictRealtime" not in s and "PrivateDevices" not in s and "PrivateNetwork" not in s
+    # The compiled kernels: executable memory allowed, a writable cache for their machine code.
+    assert "MemoryDenyWriteExecute" not in s
+    assert s["CacheDirectory"] == ["scorbot"]
+    assert s["Environment"] == ["NUMBA_CACHE_DIR=/var/cache/scorbot/numba"]
+
+
+PR_SET_MDWE = 65   # prctl(2), Linux >= 6.3: what MemoryDenyWriteExecute=yes applies to the service
+
+
+def test_the_jit_needs_what_memory_deny_write_execute_forbids() -> None:
+    """Why the unit leaves MemoryDenyWriteExecute off: a process under the same restriction cannot
+    even load the compiled controller (so the daemon would crash-loop at start)."""
+    probe = ("import ctypes, sys\n"
+             f"if ctypes.CDLL(None, use_errno=True).prctl({PR_SET_MDWE}, 1, 0, 0, 0) != 0:\n"
+             "    sys.exit(3)\n"
+             "import controller.dhp\n")
+    proc = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    if proc.returncode == 3:
+        pytest.skip("this kernel has no PR_SET_MDWE (Linux < 6.3)")
+    assert proc.returncode != 0 and "executable memory" in proc.stderr, proc.stderr[-2000:]
 
 
 @pytest.mark.skipif(shutil.which("systemd-sysusers") is None, reason="systemd-sysusers is not installed")

@@ -1,0 +1,82 @@
+"""The compiled kernels (controller/jit.py): they compute exactly what their Python source says,
+they are compiled at import and never inside a control cycle, and they work without a writable
+cache."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numba
+import numpy as np
+import pytest
+from numba.core import caching
+
+from controller import plant_model as pm
+from controller.dhp import _internal_loop
+from controller.jit import kernel
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Plant steps and DHP steps (learning from zero weights), printed as JSON.
+PROBE = """
+import json, numpy as np
+from controller import plant_model as pm
+from controller.base import Reference
+from controller.dhp import DHPConfig, DHPController
+p = pm.nominal_params()
+rng = np.random.default_rng(7)
+q, qd = np.array([0.1, 0.4, -0.9]), np.array([0.2, -0.1, 0.3])
+plant, u = [], []
+for k in range(30):
+    q, qd = pm.rk4_step(p, q, qd, rng.uniform(-0.5, 0.5, 3), 0.01)
+    plant.append(q.tolist() + qd.tolist() + list(pm.accel(p, q, qd, (0.1, 0.2, 0.3))))
+ctrl = DHPController(DHPConfig(), p, 3)
+ref = Reference(np.array([0.1, 0.45, -0.85]), np.array([0.05, 0.0, -0.1]), np.zeros(3))
+for k in range(30):
+    out = ctrl.step(q + rng.normal(0, 0.01, 3), qd + rng.normal(0, 0.05, 3), ref, 0.01)
+    u.append(out.u.tolist() + out.actor_error.tolist() + out.critic_error.tolist() + [out.iterations])
+print(json.dumps({"plant": plant, "dhp": u, "weights": ctrl.weight_trace().tolist()}))
+"""
+
+
+def run_probe(**env: str) -> dict[str, list[float]]:
+    proc = subprocess.run([sys.executable, "-c", PROBE], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                          env={**os.environ, **env})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def test_compiled_kernels_equal_their_python_source_to_the_bit() -> None:
+    """NUMBA_DISABLE_JIT=1 runs the kernels as the plain Python they are written in: one source."""
+    compiled, interpreted = run_probe(), run_probe(NUMBA_DISABLE_JIT="1")
+    for key in compiled:
+        assert np.array_equal(np.array(compiled[key]), np.array(interpreted[key])), key
+
+
+def test_kernels_are_compiled_at_import_and_never_again() -> None:
+    """Explicit signatures: a call with other types is refused instead of compiled on the spot (a
+    compile inside a control cycle would be a multi-second overrun)."""
+    for dispatcher in (pm._rk4_run, pm._accel, pm._inverse_mass_bias, _internal_loop):
+        assert dispatcher.signatures, dispatcher
+    counts = np.zeros(6, dtype=np.int64)
+    with pytest.raises(TypeError, match="No matching definition"):
+        pm._rk4_run(pm.nominal_params().coefficient_array, counts, np.zeros(3), np.zeros(3), 0.001, 1,
+                    np.zeros(3), np.zeros(3), np.zeros(12))
+    assert len(pm._rk4_run.signatures) == 1
+
+
+def test_a_kernel_compiles_without_any_writable_cache(monkeypatch: pytest.MonkeyPatch) -> None:
+    """No cache location (a read-only install without NUMBA_CACHE_DIR): numba refuses to cache,
+    and the kernel is compiled in memory instead of failing the import."""
+    monkeypatch.setattr(caching.CacheImpl, "_locator_classes", [])
+    with pytest.raises(RuntimeError, match="cannot cache"):
+        numba.njit("float64(float64)", cache=True)(lambda x: 2.0 * x)
+
+    @kernel("float64(float64)")
+    def twice(x: float) -> float:
+        return 2.0 * x
+
+    assert twice(1.5) == 3.0
