@@ -1,0 +1,32 @@
+"""Every benchmark still runs and prints its JSON (at its smallest size; the figures themselves
+are not asserted: this machine is shared).  A refactoring once broke bench/scenario_speed.py
+(it wrapped a method that had moved) and nothing noticed until the next measurement.
+
+bench/status_polling.py is left out: it needs a 24 s run of a real daemon.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CASES = {
+    "scenario_speed.py": (["--runs", "1", "--controllers", "pd"], lambda d: d["results"][0]["per_cycle_split"]),
+    "controller_step.py": (["--steps", "5000"], lambda d: d["controllers"]["dhp"]["step_p50_us"]),
+    "driver_rtt.py": (["--cycles", "2000"], lambda d: d["drivers"]["loopback"]),
+    "loop_realtime.py": (["--seconds", "0.3"], lambda d: d["period_s"]),
+}
+
+
+@pytest.mark.parametrize("script", sorted(CASES))
+def test_benchmark_runs_and_prints_json(script: str) -> None:
+    args, pick = CASES[script]
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / script), *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert pick(json.loads(proc.stdout)) is not None
