@@ -31,12 +31,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from config.schema import spec
-from controller import plant_model
 from controller.base import ControlOutput, ControllerDiverged, Reference, TrackingController
-from controller.pd import (TrackingGains, Vec3, mass_rows, pd_base, require_finite, rows, step_inputs, to_u_scale,
-                           tracking_errors)
+from controller.pd import TrackingGains, Vec3, gains_arrays, law_inputs, law_terms, require_finite, to_u_scale
 from controller.jit import kernel
-from controller.plant_model import PlantParams
+from controller.plant_model import PlantParams, _inverse_mass_bias, _mass_at
 from controller.rvfl import RVFLNet
 
 Vec2 = tuple[float, float]
@@ -90,20 +88,20 @@ class DHPConfig:
             raise ValueError(f"input_weight_range needs low < high, got {list(self.input_weight_range)}")
 
 
-def supervisory_term(cfg: SupervisoryConfig, s: Vec3) -> tuple[Vec3, tuple[bool, bool, bool]]:
-    """u_S = I* (b + sigma) sgn(s) and I* (True where |s_j| >= Phi)."""
-    phi = cfg.phi
-    if -phi < s[0] < phi and -phi < s[1] < phi and -phi < s[2] < phi:
-        return (0.0, 0.0, 0.0), (False, False, False)  # inside the boundary layer: the usual case
-    active = (abs(s[0]) >= phi, abs(s[1]) >= phi, abs(s[2]) >= phi)
-    u_s = tuple((cfg.b[j] + cfg.sigma) * math.copysign(1.0, s[j]) if active[j] else 0.0 for j in range(3))
-    return u_s, active  # type: ignore[return-value]
+@kernel("void(float64, float64, float64[::1], float64[::1], float64[::1], float64[::1])")
+def supervisory(phi: float, sigma: float, b: np.ndarray, s: np.ndarray, u_s: np.ndarray, active: np.ndarray) -> None:
+    """u_S = I* (b + sigma) sgn(s) into ``u_s`` and I* (1.0 where |s_j| >= Phi, else 0.0) into ``active``."""
+    for j in range(3):
+        on = abs(s[j]) >= phi
+        active[j] = 1.0 if on else 0.0
+        u_s[j] = (b[j] + sigma) * math.copysign(1.0, s[j]) if on else 0.0
 
 
-def predicted_bias(model: PlantParams, q: Sequence[float], qd: Sequence[float], h: float) -> Vec3:
-    """Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md 2.4, eq. 8)."""
-    m_inv_b = plant_model.inverse_mass_bias(model, q, qd)
-    return (h * m_inv_b[0], h * m_inv_b[1], h * m_inv_b[2])
+def supervisory_term(cfg: SupervisoryConfig, s: Sequence[float]) -> tuple[Vec3, tuple[bool, bool, bool]]:
+    """u_S = I* (b + sigma) sgn(s) and I* (True where |s_j| >= Phi) for s [rad/s]."""
+    u_s, active = np.empty(3), np.empty(3)
+    supervisory(cfg.phi, cfg.sigma, np.array(cfg.b, dtype=np.float64), np.array(s, dtype=np.float64), u_s, active)
+    return tuple(u_s.tolist()), tuple(bool(v) for v in active)  # type: ignore[return-value]
 
 
 @kernel("int64(float64[::1], float64[::1], float64[::1], float64[:, ::1], float64[:, :, ::1], float64[:, ::1], "
@@ -172,6 +170,58 @@ def _internal_loop(s: np.ndarray, y_f: np.ndarray, u_s: np.ndarray, x_a: np.ndar
     return iterations
 
 
+#: Rows of the array :func:`_dhp_step` fills.
+(ROW_U, ROW_U_A, ROW_U_S, ROW_E_A, ROW_E_C, ROW_E, ROW_E2, ROW_S, ROW_U_PD, ROW_U_D, ROW_NORM_A, ROW_NORM_C,
+ ROW_ACTIVE, ROW_Y_F, ROW_ACTOR) = range(15)
+
+
+@kernel("int64(float64[::1], float64[:, ::1], float64[::1], float64[::1], float64, float64, float64, float64[::1], "
+        "float64[:, :, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], "
+        "float64, float64, float64, float64, float64, int64, float64[:, ::1])")
+def _dhp_step(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: float, phi: float, sigma: float,
+              b: np.ndarray, d_a: np.ndarray, c0: np.ndarray, c1: np.ndarray, wa: np.ndarray, wc: np.ndarray,
+              joint: np.ndarray, gamma: float, k_a: float, k_c: float, stop_a: float, stop_c: float, l_max: int,
+              out: np.ndarray) -> int:
+    """One DHP step (module docstring) into ``out`` (15, 3), rows ``ROW_*``; ``wa``, ``wc`` are
+    updated in place.  ``c``: the controller model's coefficients (M^, Y^_f); ``x``: the rows of
+    :func:`controller.pd.law_inputs`; phi, sigma, b: the supervisory term.  Returns the internal
+    iterations run.  Nothing is checked here: the caller checks finiteness and the weight bound.
+    Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md 2.4, eq. 8)."""
+    terms = np.empty((5, 3))
+    law_terms(c, x, lam, kd, h, terms)
+    s = terms[ROW_S - ROW_E].copy()
+    m_inv_b = _inverse_mass_bias(c, x[0, 1], x[0, 2], x[1, 0], x[1, 1], x[1, 2])
+    y_f = np.empty(3)
+    u_s = np.empty(3)
+    active = np.empty(3)
+    supervisory(phi, sigma, b, s, u_s, active)
+    x_a = np.empty((3, 8))
+    for j in range(3):
+        y_f[j] = h * m_inv_b[j]
+        out[ROW_ACTIVE, j] = active[j]
+        x_a[j, 0], x_a[j, 1], x_a[j, 2], x_a[j, 3] = 1.0, s[j], terms[0, j], terms[1, j]
+        x_a[j, 4], x_a[j, 5], x_a[j, 6], x_a[j, 7] = x[2, j], x[3, j], x[0, j], x[1, j]
+    loop_out = np.empty((5, 3))
+    iterations = _internal_loop(s, y_f, u_s, x_a, d_a, c0, c1, wa, wc, joint, gamma, k_a, k_c, stop_a, stop_c,
+                                l_max, loop_out)
+    m11, m22, m23, m33 = _mass_at(c, x[0, 1], x[0, 2])
+    big_a = to_u_scale(m11, m22, m23, m33, loop_out[0, 0], loop_out[0, 1], loop_out[0, 2], h)
+    big_s = to_u_scale(m11, m22, m23, m33, u_s[0], u_s[1], u_s[2], h)
+    for j in range(3):
+        out[ROW_U_A, j] = big_a[j]
+        out[ROW_U_S, j] = big_s[j]
+        for r in range(5):
+            out[ROW_E + r, j] = terms[r, j]
+        out[ROW_U, j] = big_a[j] + terms[3, j] + big_s[j] + terms[4, j]    # U_A + U_PD + U_S + U_D
+        out[ROW_E_A, j] = loop_out[1, j]
+        out[ROW_E_C, j] = loop_out[2, j]
+        out[ROW_NORM_A, j] = loop_out[3, j]
+        out[ROW_NORM_C, j] = loop_out[4, j]
+        out[ROW_Y_F, j] = y_f[j]
+        out[ROW_ACTOR, j] = loop_out[0, j]
+    return iterations
+
+
 class DHPController(TrackingController):
     """The DHP tracking controller: 3 actor and 3 critic RVFL nets, zero initial output weights.
 
@@ -206,6 +256,8 @@ class DHPController(TrackingController):
         # Per joint: a = 1 - K_D, Gamma_A, Gamma_C, R.
         self._joint = np.array([(1.0 - config.gains.k_d[j], config.learning_rate_actor[j],
                                  config.learning_rate_critic[j], config.r[j]) for j in range(3)])
+        self._lambda, self._k_d = gains_arrays(config.gains)
+        self._b = np.array(config.supervisory.b, dtype=np.float64)
         self._wa = np.zeros((3, n))
         self._wc = np.zeros((3, n))
 
@@ -250,38 +302,26 @@ class DHPController(TrackingController):
     # ------------------------------------------------------------------ step
 
     def step(self, q: np.ndarray, qd: np.ndarray, ref: Reference, h: float) -> ControlOutput:
-        x = step_inputs(q, qd, ref, h)
+        x = law_inputs(q, qd, ref, h)
         cfg = self.config
-        gains = cfg.gains
-        err = tracking_errors(gains, x)
-        s = err.s
-        y_f = predicted_bias(self.model, x.q, x.qd, h)
-        require_finite("predicted Y_f", y_f)
-        u_s, active = supervisory_term(cfg.supervisory, s)
-
-        x_a = np.array([(1.0, s[j], err.e[j], err.e2[j], x.q_d[j], x.qd_d[j], x.q[j], x.qd[j]) for j in range(3)])
+        sup = cfg.supervisory
         wa, wc = self._wa.copy(), self._wc.copy()
-        out = np.empty((5, 3))
-        iterations = _internal_loop(np.array(s), np.array(y_f), np.array(u_s), x_a, self._da_eff, self._c0,
-                                    self._c1, wa, wc, self._joint, cfg.gamma, cfg.k_actor, cfg.k_critic,
-                                    cfg.stop_actor_error, cfg.stop_critic_error, cfg.l_max, out)
-        norms = out[3:].ravel().tolist()   # actor joints 1-3, then critic joints 1-3
+        out = np.empty((15, 3))
+        iterations = _dhp_step(self.model.coefficient_array, x, self._lambda, self._k_d, float(h), sup.phi,
+                               sup.sigma, self._b, self._da_eff, self._c0, self._c1, wa, wc, self._joint, cfg.gamma,
+                               cfg.k_actor, cfg.k_critic, cfg.stop_actor_error, cfg.stop_critic_error, cfg.l_max, out)
+        norms = out[ROW_NORM_A:ROW_NORM_C + 1].ravel().tolist()   # actor joints 1-3, then critic joints 1-3
+        if not math.isfinite(out.sum()):
+            require_finite("predicted Y_f", out[ROW_Y_F].tolist())
+            self._check_weights(norms)
+            require_finite("actor output u_A", out[ROW_ACTOR].tolist())
+            require_finite("u", out[ROW_U].tolist())
         self._check_weights(norms)
-        u_a = out[0].tolist()
-        require_finite("actor output u_A", u_a)
-
-        m = mass_rows(self.model, x.q)
-        big_pd, big_d = pd_base(m, gains, err, x, h)
-        big_a = to_u_scale(m, u_a, h)
-        big_s = to_u_scale(m, u_s, h)
-        u = [big_a[j] + big_pd[j] + big_s[j] + big_d[j] for j in range(3)]
-        require_finite("u", u)
         self._wa, self._wc = wa, wc  # commit the learning only once everything is known to be sound
-        u_arr, a_arr, pd_arr, s_arr, d_arr, e_arr, e2_arr, s_err_arr = rows(
-            u, big_a, big_pd, big_s, big_d, err.e, err.e2, s)
-        return ControlOutput(u=u_arr, U_A=a_arr, U_PD=pd_arr, U_S=s_arr, U_D=d_arr, e=e_arr, e2=e2_arr,
-                             s=s_err_arr, actor_error=out[1], critic_error=out[2], iterations=iterations,
-                             weight_norms=np.array(norms), supervisory_active=np.array(active))
+        return ControlOutput(u=out[ROW_U], U_A=out[ROW_U_A], U_PD=out[ROW_U_PD], U_S=out[ROW_U_S],
+                             U_D=out[ROW_U_D], e=out[ROW_E], e2=out[ROW_E2], s=out[ROW_S],
+                             actor_error=out[ROW_E_A], critic_error=out[ROW_E_C], iterations=iterations,
+                             weight_norms=np.array(norms), supervisory_active=out[ROW_ACTIVE] != 0.0)
 
     def _check_weights(self, norms: list[float]) -> None:
         if max(norms) <= self.config.weight_bound and math.isfinite(sum(norms)):

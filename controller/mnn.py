@@ -26,7 +26,8 @@ import numpy as np
 
 from config.schema import spec
 from controller.base import ControlOutput, ControllerDiverged, Reference, TrackingController
-from controller.pd import TrackingGains, mass_rows, pd_base, require_finite, rows, step_inputs, tracking_errors
+from controller.pd import (ROW_E, ROW_E2, ROW_S, ROW_U_D, ROW_U_PD, TrackingGains, gains_arrays, law_inputs, law_terms,
+                           require_finite, rows)
 from controller.plant_model import PlantParams
 
 Vec2 = tuple[float, float]
@@ -75,6 +76,7 @@ class MNNController(TrackingController):
         low, high = config.hidden_weight_range
         self._v0 = np.random.default_rng(seed).uniform(low, high, size=(N_INPUTS, config.n_hidden))
         self._scale = np.concatenate(([1.0], np.repeat(config.input_scale, 3)))
+        self._lambda, self._k_d = gains_arrays(config.gains)
         self.reset()
 
     def reset(self) -> None:
@@ -90,14 +92,13 @@ class MNNController(TrackingController):
         return self._w.ravel().copy()
 
     def step(self, q: np.ndarray, qd: np.ndarray, ref: Reference, h: float) -> ControlOutput:
-        x_in = step_inputs(q, qd, ref, h)
+        x_in = law_inputs(q, qd, ref, h)
         cfg = self.config
-        gains = cfg.gains
-        err = tracking_errors(gains, x_in)
-        s = np.array(err.s)
+        terms = np.empty((5, 3))
+        law_terms(self.model.coefficient_array, x_in, self._lambda, self._k_d, float(h), terms)
+        e, e2, s = terms[ROW_E], terms[ROW_E2], terms[ROW_S]
         r = -s
-        x = self._scale * np.concatenate(([1.0], np.negative(err.e), np.negative(err.e2),
-                                          x_in.q_d, x_in.qd_d, x_in.qdd_d))
+        x = self._scale * np.concatenate(([1.0], -e, -e2, x_in[2], x_in[3], x_in[4]))
         w, v = self._w, self._v
         z = v.T @ x
         sig = 1.0 / (1.0 + np.exp(-z))
@@ -108,7 +109,7 @@ class MNNController(TrackingController):
         z_norm = math.sqrt(float((w * w).sum() + (v * v).sum()))
         u_robust = -cfg.robust_gain * (z_norm + cfg.robust_bound) * s
 
-        big_pd, big_d = pd_base(mass_rows(self.model, x_in.q), gains, err, x_in, h)
+        big_pd, big_d = terms[ROW_U_PD], terms[ROW_U_D]
         u = np.add(big_pd, big_d) + u_nn + u_robust
         require_finite("u", u.tolist())
 
@@ -124,6 +125,6 @@ class MNNController(TrackingController):
                 raise ControllerDiverged(label, value, cfg.weight_bound)
         self._w, self._v = w_next, v_next
         u_arr, a_arr, pd_arr, s_arr, d_arr, e_arr, e2_arr, s_err = rows(
-            u, u_nn, big_pd, u_robust, big_d, err.e, err.e2, err.s)
+            u, u_nn, big_pd, u_robust, big_d, e, e2, s)
         return ControlOutput(u=u_arr, U_A=a_arr, U_PD=pd_arr, U_S=s_arr, U_D=d_arr, e=e_arr, e2=e2_arr, s=s_err,
                              weight_norms=norms)

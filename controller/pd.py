@@ -22,7 +22,8 @@ import numpy as np
 from config.schema import spec
 from controller import plant_model
 from controller.base import ControlOutput, ControllerDiverged, Reference, TrackingController
-from controller.plant_model import PlantParams
+from controller.jit import kernel
+from controller.plant_model import PlantParams, _mass_at
 
 Vec3 = tuple[float, float, float]
 
@@ -45,16 +46,8 @@ class PDConfig:
     gains: TrackingGains = field(default_factory=TrackingGains, metadata={"doc": "K_D and Lambda"})
 
 
-class TrackingErrors(NamedTuple):
-    """e [rad], e2 [rad/s], s [rad/s] as float tuples (hot path) for one step."""
-
-    e: Vec3
-    e2: Vec3
-    s: Vec3
-
-
 class StepInputs(NamedTuple):
-    """One step's measurements and reference as float tuples (the hot paths work on floats)."""
+    """One step's measurements and reference as float tuples (used to name a bad input)."""
 
     q: Vec3
     qd: Vec3
@@ -90,47 +83,64 @@ def step_inputs(q: Sequence[float], qd: Sequence[float], ref: Reference, h: floa
     return inputs
 
 
-def tracking_errors(gains: TrackingGains, x: StepInputs) -> TrackingErrors:
-    """e = q - q_d, e2 = q' - q'_d, s = e2 + Lambda e (paper-model.md 2.3)."""
-    lam = gains.lambda_
-    e = (x.q[0] - x.q_d[0], x.q[1] - x.q_d[1], x.q[2] - x.q_d[2])
-    e2 = (x.qd[0] - x.qd_d[0], x.qd[1] - x.qd_d[1], x.qd[2] - x.qd_d[2])
-    s = (e2[0] + lam[0] * e[0], e2[1] + lam[1] * e[1], e2[2] + lam[2] * e[2])
-    return TrackingErrors(e, e2, s)
+def law_inputs(q: Sequence[float], qd: Sequence[float], ref: Reference, h: float) -> np.ndarray:
+    """The inputs of a step as the (5, 3) float64 array the kernels take: rows q [rad],
+    q' [rad/s], q_d [rad], q'_d [rad/s], q''_d [rad/s^2].
+
+    Raises:
+        ValueError, ControllerDiverged: as :func:`step_inputs` (which names the bad input).
+    """
+    try:
+        x = np.array((q, qd, ref.q, ref.qd, ref.qdd), dtype=np.float64)
+    except (ValueError, TypeError):
+        x = None
+    if (x is None or x.shape != (5, 3) or not math.isfinite(x.sum())
+            or not (type(h) is float and math.isfinite(h) and h > 0.0)):
+        x = np.array(step_inputs(q, qd, ref, h), dtype=np.float64)  # raises, naming what is wrong ...
+        h = float(h)                                                # ... or it was an int h, or big values
+        if not math.isfinite(x.sum()):
+            raise ControllerDiverged("input magnitudes", float("inf"))
+    return x
 
 
-def additional_signal(gains: TrackingGains, err: TrackingErrors, x: StepInputs, h: float) -> Vec3:
-    """Y_D = h (q''_d - Lambda e2), the "additional control signal from the discretisation" (20)."""
-    lam = gains.lambda_
-    a = x.qdd_d
-    return (h * (a[0] - lam[0] * err.e2[0]), h * (a[1] - lam[1] * err.e2[1]), h * (a[2] - lam[2] * err.e2[2]))
-
-
-MassRows = list[list[float]]
-
-
-def mass_rows(model: PlantParams, q: Sequence[float]) -> MassRows:
-    """M^(q) as a nested list, evaluated once per step for every product with it."""
-    return plant_model.mass_matrix(model, q).tolist()
-
-
-def to_u_scale(m: MassRows, v: Sequence[float], h: float) -> Vec3:
-    """-(1/h) M^ v: a term of the bracket of (19) in the u scale."""
+@kernel("UniTuple(float64, 3)(float64, float64, float64, float64, float64, float64, float64, float64)")
+def to_u_scale(m11: float, m22: float, m23: float, m33: float, v1: float, v2: float, v3: float,
+               h: float) -> tuple[float, float, float]:
+    """-(1/h) M^ v: a term of the bracket of (19) in the u scale (M^ = [[m11, 0, 0], [0, m22, m23],
+    [0, m23, m33]], every product written out as for a full matrix)."""
     k = -1.0 / h
-    m0, m1, m2 = m
-    return (k * (m0[0] * v[0] + m0[1] * v[1] + m0[2] * v[2]),
-            k * (m1[0] * v[0] + m1[1] * v[1] + m1[2] * v[2]),
-            k * (m2[0] * v[0] + m2[1] * v[1] + m2[2] * v[2]))
+    return (k * (m11 * v1 + 0.0 * v2 + 0.0 * v3),
+            k * (0.0 * v1 + m22 * v2 + m23 * v3),
+            k * (0.0 * v1 + m23 * v2 + m33 * v3))
 
 
-def pd_base(m: MassRows, gains: TrackingGains, err: TrackingErrors, x: StepInputs, h: float) -> tuple[Vec3, Vec3]:
-    """The parts every controller shares, in the u scale: U_PD = -(1/h) M^ K_D s and
-    U_D = (1/h) M^ Y_D = M^ (q''_d - Lambda e2)."""
-    kd = gains.k_d
-    s = err.s
-    y_d = additional_signal(gains, err, x, h)
-    return (to_u_scale(m, (kd[0] * s[0], kd[1] * s[1], kd[2] * s[2]), h),
-            to_u_scale(m, (-y_d[0], -y_d[1], -y_d[2]), h))
+#: Rows of the array :func:`law_terms` fills.
+ROW_E, ROW_E2, ROW_S, ROW_U_PD, ROW_U_D = range(5)
+
+
+@kernel("void(float64[::1], float64[:, ::1], float64[::1], float64[::1], float64, float64[:, ::1])")
+def law_terms(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: float, out: np.ndarray) -> None:
+    """The parts every controller shares (paper-model.md 2.3, 4), into ``out`` (5, 3):
+
+        e = q - q_d [rad],  e2 = q' - q'_d [rad/s],  s = e2 + Lambda e [rad/s]
+        U_PD = -(1/h) M^ K_D s,  U_D = -(1/h) M^ (-Y_D) = M^ (q''_d - Lambda e2)   [-]
+
+    ``c``: the controller model's coefficient array (M^); ``x``: :func:`law_inputs`.
+    """
+    m11, m22, m23, m33 = _mass_at(c, x[0, 1], x[0, 2])
+    v = np.empty((2, 3))
+    for j in range(3):
+        e = x[0, j] - x[2, j]
+        e2 = x[1, j] - x[3, j]
+        s = e2 + lam[j] * e
+        out[ROW_E, j] = e
+        out[ROW_E2, j] = e2
+        out[ROW_S, j] = s
+        v[0, j] = kd[j] * s
+        v[1, j] = -(h * (x[4, j] - lam[j] * e2))       # -Y_D
+    for r in range(2):
+        u1, u2, u3 = to_u_scale(m11, m22, m23, m33, v[r, 0], v[r, 1], v[r, 2], h)
+        out[ROW_U_PD + r, 0], out[ROW_U_PD + r, 1], out[ROW_U_PD + r, 2] = u1, u2, u3
 
 
 def require_finite(quantity: str, values: Sequence[float]) -> None:
@@ -138,6 +148,11 @@ def require_finite(quantity: str, values: Sequence[float]) -> None:
     for j, v in enumerate(values):
         if not math.isfinite(v):
             raise ControllerDiverged(f"{quantity} joint {j + 1}", float(v))
+
+
+def gains_arrays(gains: TrackingGains) -> tuple[np.ndarray, np.ndarray]:
+    """Lambda and K_D as the float64 arrays :func:`law_terms` takes."""
+    return np.array(gains.lambda_, dtype=np.float64), np.array(gains.k_d, dtype=np.float64)
 
 
 def vec(values: Sequence[float]) -> np.ndarray:
@@ -163,16 +178,16 @@ class PDController(TrackingController):
     def __init__(self, config: PDConfig, model: PlantParams) -> None:
         self.config = config
         self.model = model
+        self._lambda, self._k_d = gains_arrays(config.gains)
 
     def reset(self) -> None:
         """Nothing is learned; nothing to forget."""
 
     def step(self, q: np.ndarray, qd: np.ndarray, ref: Reference, h: float) -> ControlOutput:
-        x = step_inputs(q, qd, ref, h)
-        gains = self.config.gains
-        err = tracking_errors(gains, x)
-        u_pd, u_d = pd_base(mass_rows(self.model, x.q), gains, err, x, h)
-        u = (u_pd[0] + u_d[0], u_pd[1] + u_d[1], u_pd[2] + u_d[2])
-        require_finite("u", u)
-        return ControlOutput(u=vec(u), U_A=zeros3(), U_PD=vec(u_pd), U_S=zeros3(), U_D=vec(u_d),
-                             e=vec(err.e), e2=vec(err.e2), s=vec(err.s))
+        x = law_inputs(q, qd, ref, h)
+        terms = np.empty((6, 3))
+        law_terms(self.model.coefficient_array, x, self._lambda, self._k_d, float(h), terms[1:])
+        terms[0] = terms[1 + ROW_U_PD] + terms[1 + ROW_U_D]
+        require_finite("u", terms[0].tolist())
+        u, e, e2, s, u_pd, u_d = terms
+        return ControlOutput(u=u, U_A=zeros3(), U_PD=u_pd, U_S=zeros3(), U_D=u_d, e=e, e2=e2, s=s)
