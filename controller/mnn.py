@@ -26,8 +26,9 @@ import numpy as np
 
 from config.schema import spec
 from controller.base import ControlOutput, ControllerDiverged, Reference, TrackingController
+from controller.jit import kernel
 from controller.pd import (ROW_E, ROW_E2, ROW_S, ROW_U_D, ROW_U_PD, TrackingGains, gains_arrays, law_inputs, law_terms,
-                           require_finite, rows)
+                           require_finite)
 from controller.plant_model import PlantParams
 
 Vec2 = tuple[float, float]
@@ -63,6 +64,76 @@ class MNNConfig:
             raise ValueError(f"hidden_weight_range needs low < high, got {list(self.hidden_weight_range)}")
 
 
+#: Rows of the array :func:`_mnn_step` fills.
+ROW_U, ROW_U_A, ROW_U_S = range(3)
+
+
+@kernel("void(float64[:, ::1], float64[:, ::1], float64[::1], float64[:, ::1], float64[:, ::1], float64, float64, "
+        "float64, float64, float64, float64, float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[::1])")
+def _mnn_step(x_in: np.ndarray, terms: np.ndarray, scale: np.ndarray, w: np.ndarray, v: np.ndarray, h: float,
+              f: float, g: float, kappa: float, k_z: float, z_b: float, w_next: np.ndarray, v_next: np.ndarray,
+              out: np.ndarray, norms: np.ndarray) -> None:
+    """One MNN step (module docstring): u, U_A, U_S into ``out`` (3, 3) rows ``ROW_*``, the next
+    weights into ``w_next`` (n_hidden + 1, 3) and ``v_next`` (16, n_hidden), their Frobenius norms
+    into ``norms`` (2,).  ``x_in``: :func:`controller.pd.law_inputs`; ``terms``: its
+    :func:`controller.pd.law_terms`.  Nothing is checked here: the caller checks finiteness and
+    the weight bound."""
+    n_in, n_h = v.shape
+    x = np.empty(n_in)                     # [1, -e, -e2, q_d, q'_d, q''_d], scaled
+    x[0] = scale[0]
+    for j in range(3):
+        x[1 + j] = scale[1 + j] * -terms[ROW_E, j]
+        x[4 + j] = scale[4 + j] * -terms[ROW_E2, j]
+        x[7 + j] = scale[7 + j] * x_in[2, j]
+        x[10 + j] = scale[10 + j] * x_in[3, j]
+        x[13 + j] = scale[13 + j] * x_in[4, j]
+    r = np.empty(3)
+    norm_r2 = 0.0
+    for j in range(3):
+        r[j] = -terms[ROW_S, j]
+        norm_r2 += r[j] * r[j]
+    norm_r = math.sqrt(norm_r2)
+    z = np.empty(n_h)
+    sig = np.empty(n_h)
+    z_norm2 = 0.0
+    for i in range(n_h):
+        acc = 0.0
+        for k in range(n_in):
+            acc += v[k, i] * x[k]
+            z_norm2 += v[k, i] * v[k, i]
+        z[i] = acc
+        sig[i] = 1.0 / (1.0 + math.exp(-acc))
+    for i in range(n_h + 1):
+        for j in range(3):
+            z_norm2 += w[i, j] * w[i, j]
+    robust = -k_z * (math.sqrt(z_norm2) + z_b)
+    for j in range(3):
+        u_nn = w[0, j]
+        for i in range(n_h):
+            u_nn += w[1 + i, j] * sig[i]
+        out[ROW_U_A, j] = u_nn
+        out[ROW_U_S, j] = robust * terms[ROW_S, j]
+        out[ROW_U, j] = terms[ROW_U_PD, j] + terms[ROW_U_D, j] + u_nn + out[ROW_U_S, j]
+    hf, hg = h * f, h * g
+    nw2 = 0.0
+    for i in range(n_h + 1):               # W += h F [ (sh - sh' V^T x) r^T - kappa |r| W ]
+        a = 1.0 if i == 0 else sig[i - 1] - sig[i - 1] * (1.0 - sig[i - 1]) * z[i - 1]
+        for j in range(3):
+            w_next[i, j] = w[i, j] + hf * (a * r[j] - kappa * norm_r * w[i, j])
+            nw2 += w_next[i, j] * w_next[i, j]
+    nv2 = 0.0
+    for i in range(n_h):                   # V += h G [ x (sh'^T W r)^T - kappa |r| V ]
+        back = 0.0
+        for j in range(3):
+            back += w[1 + i, j] * r[j]
+        back *= sig[i] * (1.0 - sig[i])
+        for k in range(n_in):
+            v_next[k, i] = v[k, i] + hg * (x[k] * back - kappa * norm_r * v[k, i])
+            nv2 += v_next[k, i] * v_next[k, i]
+    norms[0] = math.sqrt(nw2)
+    norms[1] = math.sqrt(nv2)
+
+
 class MNNController(TrackingController):
     """Two-layer NN tracking controller with e-modification (Lewis, Jagannathan & Yesildirek)."""
 
@@ -96,35 +167,18 @@ class MNNController(TrackingController):
         cfg = self.config
         terms = np.empty((5, 3))
         law_terms(self.model.coefficient_array, x_in, self._lambda, self._k_d, float(h), terms)
-        e, e2, s = terms[ROW_E], terms[ROW_E2], terms[ROW_S]
-        r = -s
-        x = self._scale * np.concatenate(([1.0], -e, -e2, x_in[2], x_in[3], x_in[4]))
-        w, v = self._w, self._v
-        z = v.T @ x
-        sig = 1.0 / (1.0 + np.exp(-z))
-        sh = np.concatenate(([1.0], sig))
-        u_nn = w.T @ sh
-        dsig = sig * (1.0 - sig)
-        norm_r = math.sqrt(float(r @ r))
-        z_norm = math.sqrt(float((w * w).sum() + (v * v).sum()))
-        u_robust = -cfg.robust_gain * (z_norm + cfg.robust_bound) * s
-
-        big_pd, big_d = terms[ROW_U_PD], terms[ROW_U_D]
-        u = np.add(big_pd, big_d) + u_nn + u_robust
-        require_finite("u", u.tolist())
-
-        f, g, kappa = cfg.learning_rate_output, cfg.learning_rate_hidden, cfg.e_modification
-        sh_prime_vx = np.concatenate(([0.0], dsig * z))  # sh' V^T x
-        w_next = w + (h * f) * (np.outer(sh - sh_prime_vx, r) - kappa * norm_r * w)
-        v_next = v + (h * g) * (np.outer(x, dsig * (w[1:] @ r)) - kappa * norm_r * v)
-        norms = np.array([np.linalg.norm(w_next), np.linalg.norm(v_next)])
+        w_next, v_next = np.empty_like(self._w), np.empty_like(self._v)
+        out, norms = np.empty((3, 3)), np.empty(2)
+        _mnn_step(x_in, terms, self._scale, self._w, self._v, float(h), cfg.learning_rate_output,
+                  cfg.learning_rate_hidden, cfg.e_modification, cfg.robust_gain, cfg.robust_bound, w_next, v_next,
+                  out, norms)
+        require_finite("u", out[ROW_U].tolist())
         for label, value in zip(("output-layer weights", "hidden-layer weights"), norms.tolist()):
             if not math.isfinite(value):
                 raise ControllerDiverged(label, value)
             if value > cfg.weight_bound:
                 raise ControllerDiverged(label, value, cfg.weight_bound)
         self._w, self._v = w_next, v_next
-        u_arr, a_arr, pd_arr, s_arr, d_arr, e_arr, e2_arr, s_err = rows(
-            u, u_nn, big_pd, u_robust, big_d, e, e2, s)
-        return ControlOutput(u=u_arr, U_A=a_arr, U_PD=pd_arr, U_S=s_arr, U_D=d_arr, e=e_arr, e2=e2_arr, s=s_err,
+        return ControlOutput(u=out[ROW_U], U_A=out[ROW_U_A], U_PD=terms[ROW_U_PD], U_S=out[ROW_U_S],
+                             U_D=terms[ROW_U_D], e=terms[ROW_E], e2=terms[ROW_E2], s=terms[ROW_S],
                              weight_norms=norms)
