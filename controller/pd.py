@@ -155,16 +155,6 @@ def gains_arrays(gains: TrackingGains) -> tuple[np.ndarray, np.ndarray]:
     return np.array(gains.lambda_, dtype=np.float64), np.array(gains.k_d, dtype=np.float64)
 
 
-def vec(values: Sequence[float]) -> np.ndarray:
-    """A fresh float array of a 3-tuple (ControlOutput fields)."""
-    return np.array(values, dtype=float)
-
-
-def rows(*vectors: Sequence[float]) -> list[np.ndarray]:
-    """Many 3-vectors as rows of one fresh array (one allocation for all the ControlOutput fields)."""
-    return list(np.array(vectors, dtype=float))
-
-
 def zeros3() -> np.ndarray:
     return np.zeros(3)
 
