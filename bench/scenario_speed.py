@@ -9,7 +9,7 @@ clock (``x_real_time_cpu``: what the wall figure would be on a quiet machine; th
 shared), and one extra instrumented run that splits the cycle into
 
 - ``plant``: ``SimArm.advance_to`` (RK4 integration, device rules),
-- ``controller``: ``ControlLoop._law`` (reference sampling and the control law: hold or tracking),
+- ``controller``: ``Activity.law`` (reference sampling and the control law: hold or tracking),
 - ``loop``: everything else (driver I/O mapping, checks, limits, status snapshot, telemetry).
 
 The split run is timed separately because its wrappers cost a little; its shares, not its
@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from config.loader import load_service_config, load_trajectory  # noqa: E402
 from controller.factory import CONTROLLER_NAMES  # noqa: E402
-from daemon.loop import ControlLoop  # noqa: E402
+from daemon.activity import Activity  # noqa: E402
 from daemon.simulate import run_scenario  # noqa: E402
 from drivers.sim_arm import SimArm  # noqa: E402
 
@@ -57,14 +57,14 @@ class _Stopwatch:
 def _split(run: Callable[[], Any]) -> dict[str, float]:
     """Per-cycle microseconds of plant, controller and the rest, from one instrumented run."""
     plant, law = _Stopwatch(), _Stopwatch()
-    orig_advance, orig_law = SimArm.advance_to, ControlLoop._law
+    orig_advance, orig_law = SimArm.advance_to, Activity.law
     SimArm.advance_to = plant.wrap(orig_advance)  # type: ignore[method-assign]
-    ControlLoop._law = law.wrap(orig_law)  # type: ignore[method-assign]
+    Activity.law = law.wrap(orig_law)  # type: ignore[method-assign]
     try:
         r = run()
     finally:
         SimArm.advance_to = orig_advance  # type: ignore[method-assign]
-        ControlLoop._law = orig_law  # type: ignore[method-assign]
+        Activity.law = orig_law  # type: ignore[method-assign]
     per_cycle = 1e6 / r.steps
     total = r.wall_s * per_cycle
     return {"cycle_us": round(total, 1), "plant_us": round(plant.total_s * per_cycle, 1),
