@@ -11,6 +11,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from controller.base import ControlOutput, Reference, TrackingController
 from daemon.operator import FaultRecord, RunInfo, RunResult
 from daemon.safety import POWERED, State
@@ -18,8 +20,14 @@ from daemon.telemetry import PHASE_HOLD, Session, TelemetryWriter
 from drivers.base import Vec3
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
+_ZERO6 = (0.0,) * 6     # q'_d, q''_d of a cycle without a reference
 _ZERO9 = (0.0,) * 9     # e, e2, s of a cycle without a law
 _ZERO18 = (0.0,) * 18   # U_A .. critic_error of a cycle without a law
+
+
+def _floats(v: Any) -> Any:
+    """``v`` as a sequence of Python floats for a telemetry row (an ndarray through tolist)."""
+    return v.tolist() if v.__class__ is np.ndarray else v
 
 
 class Sessions:
@@ -122,34 +130,35 @@ class Sessions:
             return
         b, i = slot
         # The float fields in ROW_FIELDS order (daemon/telemetry.py), one assignment for all.
+        # Arrays go in as Python floats (ndarray.tolist): numpy converts a list of floats to
+        # its row several times faster than a list of numpy scalars, to the same float64 values.
         row = [now]
-        row.extend(q)
-        row.extend(qd)
+        row += _floats(q)
+        row += _floats(qd)
         if ref is not None:
-            row.extend(ref.q)
-            row.extend(ref.qd)
-            row.extend(ref.qdd)
+            row += _floats(ref.q)
+            row += _floats(ref.qd)
+            row += _floats(ref.qdd)
         else:
-            row.extend(q)
-            row.extend(ZERO3)
-            row.extend(ZERO3)
+            row += _floats(q)
+            row += _ZERO6
         if out is not None:
-            row.extend(out.e)
-            row.extend(out.e2)
-            row.extend(out.s)
+            row += _floats(out.e)
+            row += _floats(out.e2)
+            row += _floats(out.s)
         else:
-            row.extend(_ZERO9)
-        row.extend(u_ctrl)
-        row.extend(u_written)
+            row += _ZERO9
+        row += u_ctrl
+        row += u_written
         if out is not None:
-            row.extend(out.U_A)
-            row.extend(out.U_PD)
-            row.extend(out.U_S)
-            row.extend(out.U_D)
-            row.extend(out.actor_error)
-            row.extend(out.critic_error)
+            row += _floats(out.U_A)
+            row += _floats(out.U_PD)
+            row += _floats(out.U_S)
+            row += _floats(out.U_D)
+            row += _floats(out.actor_error)
+            row += _floats(out.critic_error)
         else:
-            row.extend(_ZERO18)
+            row += _ZERO18
         row.append(lateness_s)
         row.append(exec_s)
         b.rows[i] = row
