@@ -38,6 +38,8 @@ FaultFn = Callable[..., None]
 
 def floats3(v: Any) -> Vec3:
     """A 3-sequence (tuple, list, numpy array) as a tuple of Python floats."""
+    if v.__class__ is np.ndarray:
+        v = v.tolist()      # 3 Python numbers at once: faster than 3 numpy scalars
     a, b, c = v
     return float(a), float(b), float(c)
 

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from config.schema import spec, to_plain
 from controller import plant_model
 from controller.arm import ArmConfig
@@ -38,8 +40,8 @@ from daemon.clock import Clock, Tick
 from daemon.cycle_timing import CycleTiming
 from daemon.gc_guard import GcGuard
 from daemon.limits import LimitChain
-from daemon.measurement import Measurement
-from daemon.operator import (REQUEST_KINDS, FaultRecord, OperatorReply, OperatorRequest,
+from daemon.measurement import Measurement, unhomed_reasons
+from daemon.operator import (REQUEST_KINDS, FaultRecord, OperatorReply, OperatorRequest, RunInfo,
                              StatusSnapshot)
 from daemon.realtime import apply_realtime
 from daemon.request_queue import PendingRequest, Replies, RequestQueue, resolve
@@ -142,7 +144,7 @@ class ControlLoop:
         self._estop_sent = False
         self._cycle_since_enable = 0
         self._pending_reset: PendingRequest | None = None
-        self._status = self._snapshot(None, ZERO3, ZERO3, ZERO3, progress=0.0)
+        self._initial_status()
 
     # ------------------------------------------------------------------ public API
     @property
@@ -259,8 +261,16 @@ class ControlLoop:
         return fut
 
     def status(self) -> StatusSnapshot:
-        """The snapshot published at the end of the last cycle."""
-        return self._status
+        """The snapshot published at the end of the last cycle (thread-safe; the same object
+        until the next cycle publishes)."""
+        with self._status_lock:
+            pub = self._published           # one read: a whole cycle's values
+            cached = self._status_cache
+            if cached is not None and cached[0] is pub:
+                return cached[1]
+            snap = _status_of(pub, self.driver.name)
+            self._status_cache = (pub, snap)
+            return snap
 
     def request_shutdown(self) -> None:
         """Thread-safe: controlled stop, outputs zero, telemetry flushed, then :meth:`run` returns."""
@@ -552,22 +562,47 @@ class ControlLoop:
         self._activity.forget_run()
 
     # ------------------------------------------------------------------ publish
-    def _snapshot(self, out: ControlOutput | None, e: Vec3, s: Vec3, u: Vec3, progress: float) -> StatusSnapshot:
-        run = self._sessions.run_info(progress)
-        res = self._sessions.last_result()
-        return StatusSnapshot.of(
-            state=self._machine.state.name, cycle=self._cycle, time_s=self.clock.now() if self._opened else 0.0,
-            homed=tuple(self._measured.homed), faults=tuple(self._machine.faults),  # type: ignore[arg-type]
-            q=floats3(self._measured.q), qd=floats3(self._measured.qd),
-            e=e, s=s, u=u, loop=self._timing.stats, run=run, last_result=res, driver=self.driver.name,
-            unhomed_why=tuple(self._measured.unhomed_reasons()))
-
     def _publish(self, out: ControlOutput | None, now: float) -> None:
-        if out is None:
-            e = s = ZERO3
-        else:
-            e, s = floats3(out.e), floats3(out.s)
-        self._status = self._snapshot(out, e, s, self._u_written, self._activity.progress(now))
+        """Publish the status of this cycle: its values, copied, as one tuple assigned at once.
+        The :class:`StatusSnapshot` is built from it when someone reads it (:meth:`status`):
+        most cycles nobody does (the server and the service's watcher read at their own pace)."""
+        m = self._measured
+        self._published = (
+            self._machine.state, self._cycle, self.clock.now() if self._opened else 0.0,
+            tuple(m.homed), tuple(self._machine.faults), _copy(m.q), _copy(m.qd),
+            None if out is None else _copy(out.e), None if out is None else _copy(out.s), self._u_written,
+            self._timing.stats, self._sessions.run_parts(self._activity.progress(now)), self._sessions.last_result(),
+            tuple(m.unhomed_why))
+
+    def _initial_status(self) -> None:
+        self._published: tuple = ()
+        self._status_lock = threading.Lock()    # readers only: the loop thread never takes it
+        self._status_cache: tuple[tuple, StatusSnapshot] | None = None
+        self._publish(None, 0.0)
+
+    def published_run(self) -> bool:
+        """``status().run is not None``, without building the snapshot (cheap: the simulation
+        asks it after every cycle)."""
+        return self._published[_PUB_RUN] is not None
+
+
+def _copy(v: Any) -> Any:
+    """A copy of a vector that nothing else changes (an ndarray's values as Python floats)."""
+    return v.tolist() if v.__class__ is np.ndarray else tuple(v)
+
+
+#: Index of the run in :meth:`ControlLoop._publish`'s tuple.
+_PUB_RUN = 11
+
+
+def _status_of(pub: tuple, driver: str) -> StatusSnapshot:
+    """The snapshot of one :meth:`ControlLoop._publish` tuple."""
+    state, cycle, time_s, homed, faults, q, qd, e, s, u, stats, run, last_result, unhomed_why = pub
+    return StatusSnapshot.of(
+        state=state.name, cycle=cycle, time_s=time_s, homed=homed, faults=faults,
+        q=floats3(q), qd=floats3(qd), e=ZERO3 if e is None else floats3(e), s=ZERO3 if s is None else floats3(s),
+        u=u, loop=stats, run=None if run is None else RunInfo(*run), last_result=last_result, driver=driver,
+        unhomed_why=tuple(unhomed_reasons(unhomed_why, homed)))
 
 
 def _guarded(step: Callable[..., object], *args: Any) -> bool:

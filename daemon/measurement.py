@@ -247,4 +247,10 @@ class Measurement:
 
     def unhomed_reasons(self) -> Sequence[str]:
         """Why the un-homed joints lost their zero, each once, sorted."""
-        return sorted({w for w, h in zip(self.unhomed_why, self.homed) if w and not h})
+        return unhomed_reasons(self.unhomed_why, self.homed)
+
+
+def unhomed_reasons(unhomed_why: Sequence[str], homed: Sequence[bool]) -> list[str]:
+    """Why the un-homed joints lost their zero, each once, sorted (``Measurement.unhomed_reasons``
+    of these values)."""
+    return sorted({w for w, h in zip(unhomed_why, homed) if w and not h})

@@ -104,6 +104,14 @@ class Sessions:
         return RunInfo(self._activity[0], self._activity[1], progress,
                        str(session.run_dir) if session and session.run_dir else None)
 
+    def run_parts(self, progress: float) -> tuple[str, str, float, str | None] | None:
+        """:meth:`run_info`'s fields (``RunInfo(*parts)``), without building it."""
+        if self._activity is None:
+            return None
+        session = self._session
+        return (self._activity[0], self._activity[1], progress,
+                str(session.run_dir) if session and session.run_dir else None)
+
     def last_result(self) -> RunResult | None:
         """The last activity's result, with its indices once the writer has computed them."""
         res = self._last_result

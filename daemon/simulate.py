@@ -127,7 +127,7 @@ def run_scenario(trajectory: Trajectory, controller: str, *, arm: ArmConfig, con
         limit = int((trajectory.duration_s + 120.0) / loop_cfg.period_s)
         for _ in range(limit):
             cl.run_cycle()
-            if cl.status().run is None:
+            if not cl.published_run():    # status().run is None, without building the status
                 break
         session = cl.last_session
         cl.drain_telemetry()

@@ -68,6 +68,74 @@ def test_enable_holds_the_measured_pose_and_status_is_published_each_cycle(rig):
     assert np.allclose(rig.sim.q_true, (0.0, 0.4, -0.9), atol=0.15)      # held (PD sag only)
 
 
+def test_the_status_read_after_a_cycle_holds_that_cycles_recorded_values(rig):
+    # The snapshot is built when read, from the values the cycle published: it must equal what
+    # the cycle recorded (q, q', e, s, the u written), be the same object until the next cycle,
+    # and keep its values when the measurement changes in place afterwards (a re-zeroing does).
+    assert rig.request("start").ok
+    assert rig.request("run", trajectory=short_move(rig), controller="pd").ok
+    snaps = []
+    for _ in range(150):
+        rig.cycles(1)
+        snap = rig.loop.status()
+        assert rig.loop.status() is snap and snap.cycle == rig.loop.cycle_count
+        assert rig.loop.published_run() == (snap.run is not None)
+        snaps.append(snap)
+    assert snaps[-1].run is not None and 0.0 < snaps[-1].run.progress < 1.0 and snaps[-1].state == "RUNNING"
+    rig.loop.measurement.q[0] = 123.0
+    rig.loop.measurement.homed[1] = False
+    late = rig.loop.status()
+    assert late is snaps[-1] and late.q[0] != 123.0 and late.homed == (True, True, True)
+    rig.cycles(1)
+    assert rig.loop.status() is not late
+    rig.run_until(lambda: rig.loop.status().run is None, 1000)     # the session's last chunk flushed
+    assert rig.loop.drain_telemetry(5.0)
+    data = rig.loop.last_session.data()
+    row = {int(c): i for i, c in enumerate(data["cycle"])}
+    for snap in snaps:
+        i = row[snap.cycle]
+        for name in ("q", "qd", "e", "s", "u"):
+            assert getattr(snap, name) == tuple(data[name][i].tolist()), (snap.cycle, name)
+            assert all(type(v) is float for v in getattr(snap, name))
+
+
+def test_status_read_from_another_thread_is_never_torn(rig):
+    # The server reads status() from its own thread while the loop runs cycles: every snapshot
+    # it gets is one cycle's values (checked against the telemetry of that cycle).
+    import sys
+    import threading
+
+    assert rig.request("start").ok
+    assert rig.request("run", trajectory=short_move(rig), controller="pd").ok
+    stop, seen = threading.Event(), []
+
+    def reader():
+        while not stop.is_set():
+            seen.append(rig.loop.status())
+            time.sleep(0)            # let the loop thread take the GIL between reads
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-5)      # switch threads often: many reads land mid-cycle
+    t = threading.Thread(target=reader)
+    t.start()
+    try:
+        rig.run_until(lambda: not rig.loop.published_run(), 1000)
+    finally:
+        stop.set()
+        t.join(5.0)
+        sys.setswitchinterval(interval)
+    assert rig.loop.drain_telemetry(5.0)
+    data = rig.loop.last_session.data()
+    row = {int(c): i for i, c in enumerate(data["cycle"])}
+    recorded = [s for s in seen if s.cycle in row]
+    assert len({s.cycle for s in recorded}) > 10
+    cycles = [s.cycle for s in seen]
+    assert cycles == sorted(cycles)
+    for snap in recorded:
+        i = row[snap.cycle]
+        assert snap.q == tuple(data["q"][i].tolist()) and snap.u == tuple(data["u"][i].tolist())
+
+
 def test_a_run_goes_approach_trajectory_stop_and_holds_at_the_end(rig):
     traj = short_move(rig)
     assert rig.request("start").ok
