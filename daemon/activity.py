@@ -84,6 +84,8 @@ class Activity:
         self.approach_end = 0.0         # loop time the approach profile ends [s]
         self.payload = False
         self.end_reason = ""            # why the current session ends when it does ("": by its state)
+        self._fe_floor = tuple(float(v) for v in safety.following_error_floor_rad)
+        self._fe_gain = tuple(float(v) for v in safety.following_error_gain_s)
 
     # ------------------------------------------------------------------ transitions
     def enter_enabled(self, now: float, hold_q: np.ndarray | None = None) -> None:
@@ -263,11 +265,17 @@ class Activity:
 
     def _following_error(self, ref: Reference, now: float) -> bool:
         """Latch following_error for the first joint past its limit; True if one was."""
-        sf = self.safety
+        q, q_d, qd_d = _floats(self._measured.q), _floats(ref.q), _floats(ref.qd)
+        floor, gain = self._fe_floor, self._fe_gain
         for j in range(3):
-            e = abs(self._measured.q[j] - ref.q[j])
-            limit = sf.following_error_limit(j, float(ref.qd[j]))
+            e = abs(q[j] - q_d[j])
+            limit = floor[j] + gain[j] * abs(qd_d[j])     # SafetyConfig.following_error_limit
             if e > limit:
                 self._fault("following_error", f"joint {j + 1}: |e| = {e:.4f} rad > {limit:.4f} rad", now, joint=j + 1)
                 return True
         return False
+
+
+def _floats(v: Any) -> list[float]:
+    """A 3-vector's values as Python floats (an ndarray through tolist: cheaper to index)."""
+    return v.tolist() if v.__class__ is np.ndarray else [float(x) for x in v]

@@ -30,6 +30,10 @@ class Tick:
     missed: int
 
 
+#: The simulated clock's every tick (frozen: one object serves all).
+_ON_TIME = Tick(0.0, 0)
+
+
 class Clock(ABC):
     """Time source of the loop.  ``period_s`` is the cycle period [s]."""
 
@@ -68,7 +72,7 @@ class SimClock(Clock):
 
     def wait_next(self) -> Tick:
         self._cycles += 1
-        return Tick(0.0, 0)
+        return _ON_TIME
 
 
 class RealClock(Clock):

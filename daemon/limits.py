@@ -20,6 +20,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from controller.arm import JointLimits
 from daemon.safety import SafetyConfig
 
@@ -38,6 +40,26 @@ class LimitResult:
     saturated: tuple[bool, bool, bool] = (False, False, False)
 
 
+_NONE3 = (False, False, False)
+
+
+def _result(u: Vec3, breach: int | None, nonfinite: int | None, pos_l: list[bool] | None,
+            vel_l: list[bool] | None, sat: list[bool] | None) -> LimitResult:
+    """``LimitResult(...)`` without the frozen dataclass's ``object.__setattr__`` per field (one a
+    cycle); None stands for no joint limited by that stage."""
+    r = object.__new__(LimitResult)
+    r.__dict__.update(u=u, soft_limit_breach=breach, nonfinite=nonfinite,
+                      position_limited=_NONE3 if pos_l is None else tuple(pos_l),
+                      velocity_limited=_NONE3 if vel_l is None else tuple(vel_l),
+                      saturated=_NONE3 if sat is None else tuple(sat))
+    return r
+
+
+def _as_list(v: Sequence[float]) -> Sequence[float]:
+    """An ndarray's values as Python floats (cheaper to index and compare); others as they are."""
+    return v.tolist() if v.__class__ is np.ndarray else v   # type: ignore[attr-defined]
+
+
 class LimitChain:
     """Applies the four stages above.  ``u_limit`` is the driver's saturation per joint."""
 
@@ -45,17 +67,23 @@ class LimitChain:
         self.limits = limits
         self.safety = safety
         self.u_limit = tuple(min(float(a), float(b)) for a, b in zip(u_limit, limits.u_max))
+        # The per-joint thresholds, computed once (the same expressions, the same floats).
+        margin = safety.soft_limit_margin_rad
+        self._q_max, self._q_min = tuple(limits.q_max_rad), tuple(limits.q_min_rad)
+        self._q_max_breach = tuple(v + margin for v in limits.q_max_rad)
+        self._q_min_breach = tuple(v - margin for v in limits.q_min_rad)
+        self._v_cap = tuple(safety.velocity_limit_factor * v for v in limits.v_max_rad_s)
 
     def apply(self, u: Sequence[float], q: Sequence[float], qd: Sequence[float],
               homed: Sequence[bool]) -> LimitResult:
-        lim = self.limits
-        margin = self.safety.soft_limit_margin_rad
         deadband = self.safety.soft_limit_deadband_rad_s
-        vmax_factor = self.safety.velocity_limit_factor
+        q, qd = _as_list(q), _as_list(qd)
+        q_max, q_min, q_max_b, q_min_b = self._q_max, self._q_min, self._q_max_breach, self._q_min_breach
+        v_cap, u_cap = self._v_cap, self.u_limit
         out = [0.0, 0.0, 0.0]
-        pos_l = [False, False, False]
-        vel_l = [False, False, False]
-        sat = [False, False, False]
+        pos_l: list[bool] | None = None
+        vel_l: list[bool] | None = None
+        sat: list[bool] | None = None
         breach: int | None = None
         nonfinite: int | None = None
         for j in range(3):
@@ -64,25 +92,33 @@ class LimitChain:
                 nonfinite = nonfinite or j + 1
                 out[j] = 0.0
                 continue
+            qj, qdj = q[j], qd[j]
             # 1. soft limits: only meaningful once the joint's zero is known.
             if homed[j]:
-                if q[j] > lim.q_max_rad[j]:
+                if qj > q_max[j]:
                     if v > 0.0:
-                        v, pos_l[j] = 0.0, True
-                    if q[j] > lim.q_max_rad[j] + margin and qd[j] > deadband and breach is None:
+                        v = 0.0
+                        pos_l = pos_l or [False, False, False]
+                        pos_l[j] = True
+                    if qj > q_max_b[j] and qdj > deadband and breach is None:
                         breach = j + 1
-                elif q[j] < lim.q_min_rad[j]:
+                elif qj < q_min[j]:
                     if v < 0.0:
-                        v, pos_l[j] = 0.0, True
-                    if q[j] < lim.q_min_rad[j] - margin and qd[j] < -deadband and breach is None:
+                        v = 0.0
+                        pos_l = pos_l or [False, False, False]
+                        pos_l[j] = True
+                    if qj < q_min_b[j] and qdj < -deadband and breach is None:
                         breach = j + 1
             # 2. velocity: no drive that makes an over-speed joint faster.
-            if abs(qd[j]) > vmax_factor * lim.v_max_rad_s[j] and v * qd[j] > 0.0:
-                v, vel_l[j] = 0.0, True
+            if abs(qdj) > v_cap[j] and v * qdj > 0.0:
+                v = 0.0
+                vel_l = vel_l or [False, False, False]
+                vel_l[j] = True
             # 3. saturation.
-            cap = self.u_limit[j]
+            cap = u_cap[j]
             if v > cap or v < -cap:
-                v, sat[j] = max(-cap, min(cap, v)), True
+                v = max(-cap, min(cap, v))
+                sat = sat or [False, False, False]
+                sat[j] = True
             out[j] = v
-        return LimitResult((out[0], out[1], out[2]), breach, nonfinite, tuple(pos_l), tuple(vel_l),  # type: ignore[arg-type]
-                           tuple(sat))  # type: ignore[arg-type]
+        return _result((out[0], out[1], out[2]), breach, nonfinite, pos_l, vel_l, sat)

@@ -85,6 +85,11 @@ class Measurement:
         self._prev_dev_time: float | None = None
         self._freeze_cycles = [0, 0, 0]
         self._freeze_window = safety.freeze_window_cycles(period_s)
+        # Per-joint thresholds, computed once (the same expressions, the same floats).
+        self._jump_rate = tuple(safety.encoder_jump_factor * v for v in arm.limits.v_max_rad_s)
+        lim, hm = arm.limits, safety.hard_limit_margin_rad
+        self._hard_lo = tuple(v - hm for v in lim.hard_min_rad)
+        self._hard_hi = tuple(v + hm for v in lim.hard_max_rad)
 
     # ------------------------------------------------------------------ the cycle's read
     def read(self, now: float, u_written: Vec3) -> None:
@@ -127,9 +132,10 @@ class Measurement:
         self._prev_q_raw, self._prev_counts = q_raw, fb.counts
         self._prev_time, self._prev_dev_time = now, fb.device_time_s
         off = self.offset
-        self.q = np.array((q_raw[0] + off[0], q_raw[1] + off[1], q_raw[2] + off[2]))
-        self.qd = self.velocity.update(self.q, fb.qd_rad_s, dt)
-        qd = self.qd
+        q = [q_raw[0] + off[0], q_raw[1] + off[1], q_raw[2] + off[2]]
+        self.q = np.array(q)
+        self.qd = self.velocity.update(q, fb.qd_rad_s, dt)    # the same floats as self.q
+        qd = self.qd.tolist()
         if not (math.isfinite(qd[0]) and math.isfinite(qd[1]) and math.isfinite(qd[2])):
             self._fault("nonfinite_feedback", "velocity not finite", now)
             self.qd = np.zeros(3)
@@ -153,12 +159,12 @@ class Measurement:
     def _jump_check(self, q_raw: list[float], dt: float, now: float) -> None:
         if self._prev_q_raw is None:
             return
-        lim = self._arm.limits
+        prev, rate, floor = self._prev_q_raw, self._jump_rate, self._safety.encoder_jump_floor_rad
         for j in range(3):
-            if math.isnan(self._prev_q_raw[j]):
+            if math.isnan(prev[j]):
                 continue
-            allowed = self._safety.encoder_jump_factor * lim.v_max_rad_s[j] * dt + self._safety.encoder_jump_floor_rad
-            step = abs(q_raw[j] - self._prev_q_raw[j])
+            allowed = rate[j] * dt + floor      # encoder_jump_factor * v_max * dt + floor
+            step = abs(q_raw[j] - prev[j])
             if step > allowed:
                 self._fault("encoder_jump", f"joint {j + 1} moved {step:.4g} rad in one cycle "
                                             f"(at most {allowed:.4g} rad possible)", now, joint=j + 1)
@@ -215,13 +221,14 @@ class Measurement:
     def position_checks(self, fb: Feedback, for_reset: bool = False) -> list[tuple[str, str, int]]:
         """Switch and hard-limit consistency of homed joints (for a reset also of the joints
         these very checks un-homed, on their last calibration): (cause, kind, joint) each."""
-        out = []
+        out: list[tuple[str, str, int]] = []
         h, lim, sf = self._arm.homing, self._arm.limits, self._safety
+        qs, homed, lo_hard, hi_hard = self.q.tolist(), self.homed, self._hard_lo, self._hard_hi
         for j in range(3):
-            if not (self.homed[j] or (for_reset and self.calibration_kept[j])):
+            if not (homed[j] or (for_reset and self.calibration_kept[j])):
                 continue
-            q = self.q[j]
-            if q < lim.hard_min_rad[j] - sf.hard_limit_margin_rad or q > lim.hard_max_rad[j] + sf.hard_limit_margin_rad:
+            q = qs[j]
+            if q < lo_hard[j] or q > hi_hard[j]:
                 out.append((f"joint {j + 1} reads {q:.4f} rad, beyond its span "
                             f"[{lim.hard_min_rad[j]:.4f}, {lim.hard_max_rad[j]:.4f}] rad", "hard_limit", j + 1))
             if fb.home_switch[j]:

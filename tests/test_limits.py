@@ -71,3 +71,46 @@ def test_velocity_noise_below_the_deadband_is_not_outward_motion():
     below = (0.0, LIM.q_min_rad[1] - 0.05, 0.0)
     assert CHAIN.apply((0, 0, 0), below, (0, -0.9 * deadband, 0), homed).soft_limit_breach is None
     assert CHAIN.apply((0, 0, 0), below, (0, -1.1 * deadband, 0), homed).soft_limit_breach == 2
+
+
+def _reference_chain(u, q, qd, homed, lim=LIM, sf=SafetyConfig(), u_limit=CHAIN.u_limit):
+    """The chain as first written (per-joint thresholds computed in place, numpy inputs indexed)."""
+    from daemon.limits import LimitResult
+    out, pos_l, vel_l, sat = [0.0] * 3, [False] * 3, [False] * 3, [False] * 3
+    breach = nonfinite = None
+    for j in range(3):
+        v = float(u[j])
+        if not math.isfinite(v):
+            nonfinite = nonfinite or j + 1
+            continue
+        if homed[j]:
+            if q[j] > lim.q_max_rad[j]:
+                if v > 0.0:
+                    v, pos_l[j] = 0.0, True
+                if q[j] > lim.q_max_rad[j] + sf.soft_limit_margin_rad and qd[j] > sf.soft_limit_deadband_rad_s \
+                        and breach is None:
+                    breach = j + 1
+            elif q[j] < lim.q_min_rad[j]:
+                if v < 0.0:
+                    v, pos_l[j] = 0.0, True
+                if q[j] < lim.q_min_rad[j] - sf.soft_limit_margin_rad and qd[j] < -sf.soft_limit_deadband_rad_s \
+                        and breach is None:
+                    breach = j + 1
+        if abs(qd[j]) > sf.velocity_limit_factor * lim.v_max_rad_s[j] and v * qd[j] > 0.0:
+            v, vel_l[j] = 0.0, True
+        cap = u_limit[j]
+        if v > cap or v < -cap:
+            v, sat[j] = max(-cap, min(cap, v)), True
+        out[j] = v
+    return LimitResult(tuple(out), breach, nonfinite, tuple(pos_l), tuple(vel_l), tuple(sat))
+
+
+@given(st.tuples(anyfloat, anyfloat, anyfloat), st.tuples(finite, finite, finite), st.tuples(finite, finite, finite),
+       st.tuples(st.booleans(), st.booleans(), st.booleans()), st.booleans())
+@settings(max_examples=400, deadline=None)
+def test_the_chain_gives_exactly_what_the_per_joint_reference_gives(u, q, qd, homed, arrays):
+    if arrays:
+        u, q, qd = np.array(u), np.array(q), np.array(qd)
+    r, ref = CHAIN.apply(u, q, qd, homed), _reference_chain(u, q, qd, homed)
+    assert r == ref and repr(r) == repr(ref)
+    assert all(type(v) is float for v in r.u)
