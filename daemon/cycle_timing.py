@@ -1,6 +1,8 @@
 """Timing of the loop's cycles: lateness and execution time, and the overrun count."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from daemon.operator import LoopStats
@@ -39,11 +41,31 @@ class CycleTiming:
         self.consecutive_bad = self.consecutive_bad + 1 if (missed or over) else 0
 
     def refresh(self) -> LoopStats:
-        """Percentiles and maxima over the rings (kept in ``stats``)."""
+        """Percentiles and maxima over the rings (kept in ``stats``): the values of
+        ``np.percentile(rings, [50, 99], axis=1)`` ("linear" method) and ``rings.max(axis=1)``,
+        computed from one sort (np.percentile's own machinery cost ~50-250 us a call)."""
         m = min(self.n, len(self.lateness))
         if m:
-            rings = self._rings[:, :m]
-            (lp50, ep50), (lp99, ep99) = np.percentile(rings, [50, 99], axis=1).tolist()
-            lmax, emax = rings.max(axis=1).tolist()
-            self.stats = LoopStats(lp50, lp99, lmax, ep50, ep99, emax, self.missed, self.overruns)
+            s = np.sort(self._rings[:, :m], axis=1)
+            (l50, e50), (l99, e99), (lmax, emax) = (_percentile(s, m, 0.5), _percentile(s, m, 99 / 100),
+                                                   s[:, m - 1].tolist())
+            if math.isnan(lmax) or math.isnan(emax):    # never from the clocks; numpy's NaN rules then
+                (l50, e50), (l99, e99) = np.percentile(self._rings[:, :m], [50, 99], axis=1).tolist()
+            self.stats = LoopStats(l50, l99, lmax, e50, e99, emax, self.missed, self.overruns)
         return self.stats
+
+
+def _percentile(s: np.ndarray, m: int, q: float) -> list[float]:
+    """The ``q`` quantile (0..1) of each row of ``s`` (rows sorted, ``m`` values each), by
+    np.percentile's "linear" method operation for operation: the virtual index (m - 1) q, its
+    floor and the next one (the last value at or past the end), and numpy's _lerp."""
+    vi = (m - 1) * q
+    if vi >= m - 1:
+        return s[:, m - 1].tolist()
+    lo = math.floor(vi)
+    gamma = vi - lo
+    out = []
+    for a, b in s[:, lo:lo + 2].tolist():
+        diff = b - a
+        out.append(b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma)
+    return out

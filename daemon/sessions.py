@@ -20,14 +20,8 @@ from daemon.telemetry import PHASE_HOLD, Session, TelemetryWriter
 from drivers.base import Vec3
 
 ZERO3: Vec3 = (0.0, 0.0, 0.0)
-_ZERO6 = (0.0,) * 6     # q'_d, q''_d of a cycle without a reference
 _ZERO9 = (0.0,) * 9     # e, e2, s of a cycle without a law
 _ZERO18 = (0.0,) * 18   # U_A .. critic_error of a cycle without a law
-
-
-def _floats(v: Any) -> Any:
-    """``v`` as a sequence of Python floats for a telemetry row (an ndarray through tolist)."""
-    return v.tolist() if v.__class__ is np.ndarray else v
 
 
 class Sessions:
@@ -140,33 +134,19 @@ class Sessions:
         # The float fields in ROW_FIELDS order (daemon/telemetry.py), one assignment for all.
         # Arrays go in as Python floats (ndarray.tolist): numpy converts a list of floats to
         # its row several times faster than a list of numpy scalars, to the same float64 values.
-        row = [now]
-        row += _floats(q)
-        row += _floats(qd)
         if ref is not None:
-            row += _floats(ref.q)
-            row += _floats(ref.qd)
-            row += _floats(ref.qdd)
+            vecs: tuple[Any, ...] = (q, qd, ref.q, ref.qd, ref.qdd)
         else:
-            row += _floats(q)
-            row += _ZERO6
+            vecs = (q, qd, q, ZERO3, ZERO3)
         if out is not None:
-            row += _floats(out.e)
-            row += _floats(out.e2)
-            row += _floats(out.s)
+            vecs += (out.e, out.e2, out.s, u_ctrl, u_written, out.U_A, out.U_PD, out.U_S, out.U_D,
+                     out.actor_error, out.critic_error)
         else:
-            row += _ZERO9
-        row += u_ctrl
-        row += u_written
-        if out is not None:
-            row += _floats(out.U_A)
-            row += _floats(out.U_PD)
-            row += _floats(out.U_S)
-            row += _floats(out.U_D)
-            row += _floats(out.actor_error)
-            row += _floats(out.critic_error)
-        else:
-            row += _ZERO18
+            vecs += (_ZERO9, u_ctrl, u_written, _ZERO18)
+        nd = np.ndarray
+        row = [now]
+        for v in vecs:
+            row += v.tolist() if v.__class__ is nd else v
         row.append(lateness_s)
         row.append(exec_s)
         b.rows[i] = row
