@@ -10,8 +10,8 @@ One cycle (:meth:`ControlLoop.run_cycle`):
 
 Nothing in the cycle waits on a client, the disk or a log writer: requests are prepared in the
 caller's thread (:meth:`ControlLoop.submit` builds the controller and the telemetry session),
-telemetry rows go into preallocated buffers drained by a writer thread, and the status is a
-frozen snapshot published by one reference assignment.
+telemetry rows go into preallocated buffers drained by a writer thread, and the status is the
+cycle's values published by one reference assignment, made a frozen snapshot when read.
 
 The laws and what the powered arm is doing (hold, homing, approach, trajectory, braking) are
 daemon/activity.py's :class:`~daemon.activity.Activity`; this module keeps the cycle's order,
@@ -271,6 +271,11 @@ class ControlLoop:
             snap = _status_of(pub, self.driver.name)
             self._status_cache = (pub, snap)
             return snap
+
+    def published_run(self) -> bool:
+        """``status().run is not None``, without building the snapshot (cheap: the simulation
+        asks it after every cycle)."""
+        return self._published[_PUB_RUN] is not None
 
     def request_shutdown(self) -> None:
         """Thread-safe: controlled stop, outputs zero, telemetry flushed, then :meth:`run` returns."""
@@ -576,14 +581,9 @@ class ControlLoop:
 
     def _initial_status(self) -> None:
         self._published: tuple = ()
-        self._status_lock = threading.Lock()    # readers only: the loop thread never takes it
+        self._status_lock = threading.Lock()    # status() only: the cycle never waits on it
         self._status_cache: tuple[tuple, StatusSnapshot] | None = None
         self._publish(None, 0.0)
-
-    def published_run(self) -> bool:
-        """``status().run is not None``, without building the snapshot (cheap: the simulation
-        asks it after every cycle)."""
-        return self._published[_PUB_RUN] is not None
 
 
 def _copy(v: Any) -> Any:

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from controller.base import ControlOutput, Reference, TrackingController
-from daemon.operator import FaultRecord, RunInfo, RunResult
+from daemon.operator import FaultRecord, RunResult
 from daemon.safety import POWERED, State
 from daemon.telemetry import PHASE_HOLD, Session, TelemetryWriter
 from drivers.base import Vec3
@@ -90,16 +90,9 @@ class Sessions:
             session, result = self._ending.pop(0)
             session.finish(result)
 
-    def run_info(self, progress: float) -> RunInfo | None:
-        """The running activity for the status (None: none)."""
-        if self._activity is None:
-            return None
-        session = self._session
-        return RunInfo(self._activity[0], self._activity[1], progress,
-                       str(session.run_dir) if session and session.run_dir else None)
-
     def run_parts(self, progress: float) -> tuple[str, str, float, str | None] | None:
-        """:meth:`run_info`'s fields (``RunInfo(*parts)``), without building it."""
+        """The running activity for the status as ``RunInfo``'s fields (``RunInfo(*parts)``: the
+        status builds it when read); None: none."""
         if self._activity is None:
             return None
         session = self._session
