@@ -11,8 +11,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numpy as np
+
 from controller.base import ControlOutput, Reference, TrackingController
-from daemon.operator import FaultRecord, RunInfo, RunResult
+from daemon.operator import FaultRecord, RunResult
 from daemon.safety import POWERED, State
 from daemon.telemetry import PHASE_HOLD, Session, TelemetryWriter
 from drivers.base import Vec3
@@ -88,13 +90,14 @@ class Sessions:
             session, result = self._ending.pop(0)
             session.finish(result)
 
-    def run_info(self, progress: float) -> RunInfo | None:
-        """The running activity for the status (None: none)."""
+    def run_parts(self, progress: float) -> tuple[str, str, float, str | None] | None:
+        """The running activity for the status as ``RunInfo``'s fields (``RunInfo(*parts)``: the
+        status builds it when read); None: none."""
         if self._activity is None:
             return None
         session = self._session
-        return RunInfo(self._activity[0], self._activity[1], progress,
-                       str(session.run_dir) if session and session.run_dir else None)
+        return (self._activity[0], self._activity[1], progress,
+                str(session.run_dir) if session and session.run_dir else None)
 
     def last_result(self) -> RunResult | None:
         """The last activity's result, with its indices once the writer has computed them."""
@@ -122,34 +125,21 @@ class Sessions:
             return
         b, i = slot
         # The float fields in ROW_FIELDS order (daemon/telemetry.py), one assignment for all.
-        row = [now]
-        row.extend(q)
-        row.extend(qd)
+        # Arrays go in as Python floats (ndarray.tolist): numpy converts a list of floats to
+        # its row several times faster than a list of numpy scalars, to the same float64 values.
         if ref is not None:
-            row.extend(ref.q)
-            row.extend(ref.qd)
-            row.extend(ref.qdd)
+            vecs: tuple[Any, ...] = (q, qd, ref.q, ref.qd, ref.qdd)
         else:
-            row.extend(q)
-            row.extend(ZERO3)
-            row.extend(ZERO3)
+            vecs = (q, qd, q, ZERO3, ZERO3)
         if out is not None:
-            row.extend(out.e)
-            row.extend(out.e2)
-            row.extend(out.s)
+            vecs += (out.e, out.e2, out.s, u_ctrl, u_written, out.U_A, out.U_PD, out.U_S, out.U_D,
+                     out.actor_error, out.critic_error)
         else:
-            row.extend(_ZERO9)
-        row.extend(u_ctrl)
-        row.extend(u_written)
-        if out is not None:
-            row.extend(out.U_A)
-            row.extend(out.U_PD)
-            row.extend(out.U_S)
-            row.extend(out.U_D)
-            row.extend(out.actor_error)
-            row.extend(out.critic_error)
-        else:
-            row.extend(_ZERO18)
+            vecs += (_ZERO9, u_ctrl, u_written, _ZERO18)
+        nd = np.ndarray
+        row = [now]
+        for v in vecs:
+            row += v.tolist() if v.__class__ is nd else v
         row.append(lateness_s)
         row.append(exec_s)
         b.rows[i] = row
