@@ -200,7 +200,8 @@ class Driver(ABC):
     # -- helpers shared by the drivers --------------------------------------------------------
     def counts_to_rad(self, counts: Sequence[int]) -> Vec3:
         enc = self.arm.encoders
-        return tuple(counts[j] * enc.direction[j] / enc.counts_per_rad[j] for j in range(3))  # type: ignore[return-value]
+        d, k = enc.direction, enc.counts_per_rad
+        return counts[0] * d[0] / k[0], counts[1] * d[1] / k[1], counts[2] * d[2] / k[2]
 
     def rad_to_counts(self, q_rad: Sequence[float]) -> tuple[int, int, int]:
         enc = self.arm.encoders
@@ -209,8 +210,14 @@ class Driver(ABC):
     def clamp_u(self, u: Sequence[float]) -> Vec3:
         """Saturate u to ``u_limit``; a non-finite entry becomes 0 (never full output)."""
         lim = self.u_limit
-        out = []
-        for j in range(3):
-            v = float(u[j])
-            out.append(max(-lim[j], min(lim[j], v)) if math.isfinite(v) else 0.0)
-        return tuple(out)  # type: ignore[return-value]
+        return _clamp(float(u[0]), lim[0]), _clamp(float(u[1]), lim[1]), _clamp(float(u[2]), lim[2])
+
+
+def _clamp(v: float, lim: float) -> float:
+    """max(-lim, min(lim, v)) for a finite v (the same float, signed zeros included: min and max
+    keep their first argument unless a later one is strictly smaller/larger), else 0."""
+    if not math.isfinite(v):
+        return 0.0
+    w = v if v < lim else lim
+    nl = -lim
+    return w if w > nl else nl
