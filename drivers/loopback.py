@@ -108,26 +108,20 @@ class LoopbackDriver(Driver):
             DriverIOError: the driver is not open.
             DriverTimeout: ``sim.faults.drop_replies`` drops this reply.
         """
-        self._require_open()
-        self._advance()
+        if not self._open:
+            self._require_open()
         sim = self._sim
+        sim.advance_to(self.clock() - self._t_open)
         if sim.faults.take_drop():
             self.stats.timeouts += 1
             raise DriverTimeout("loopback: the simulated device dropped its reply")
-        counts = sim.counts()
+        counts, switches, estop_input, enabled, faults, t, applied, qd = sim.sample()
         self.stats.cycles += 1
-        return Feedback(
-            q_rad=self.counts_to_rad(counts),
-            counts=counts,
-            home_switch=sim.switches(),
-            estop_input=sim.estop_input,
-            enabled=sim.enabled,
-            faults=sim.latched,
-            device_time_s=sim.time_s,
-            output=sim.applied,
-            qd_rad_s=tuple(sim.qd_true.tolist()) if self.options.report_velocity else None,  # type: ignore[arg-type]
-            referenced=self.options.sim.absolute_encoders,
-        )
+        # Positional, in the field order of Feedback (a third cheaper than keywords, every cycle):
+        # q_rad, counts, home_switch, estop_input, enabled, faults, device_time_s, output,
+        # qd_rad_s, referenced.
+        return Feedback(self.counts_to_rad(counts), counts, switches, estop_input, enabled, faults, t, applied,
+                        qd if self.options.report_velocity else None, self.options.sim.absolute_encoders)
 
     def write(self, command: Command) -> None:
         """``estop`` latches the e-stop; ``enable`` powers the axes on (refused by the device
@@ -137,9 +131,10 @@ class LoopbackDriver(Driver):
         Raises:
             DriverIOError: the driver is not open.
         """
-        self._require_open()
-        self._advance()
+        if not self._open:
+            self._require_open()
         sim = self._sim
+        sim.advance_to(self.clock() - self._t_open)
         if command.estop:
             sim.estop()
             self._pending.clear()

@@ -156,6 +156,17 @@ class FaultInjection:
             setattr(self, name, getattr(fresh, name))
 
 
+_NO_FAULTS: frozenset[str] = frozenset()
+
+
+def _unit(v: float) -> float:
+    """float(v) clamped to +-1; a non-finite value is 0."""
+    x = float(v)
+    if not math.isfinite(x):
+        return 0.0
+    return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+
+
 def _index(joint: int) -> int:
     if isinstance(joint, bool) or not isinstance(joint, int) or not 1 <= joint <= 3:
         raise ValueError(f"joint must be 1, 2 or 3, got {joint!r}")
@@ -189,6 +200,16 @@ class SimArm:
         self._lo = tuple(float(v) for v in lim.hard_min_rad)
         self._hi = tuple(float(v) for v in lim.hard_max_rad)
         self._lo_array, self._hi_array = np.array(self._lo), np.array(self._hi)  # for the compiled RK4
+        self._step_s = options.step_s     # options are frozen: the property once, not every cycle
+        # Home switch spans [lo, hi] per joint (options and arm are frozen): computed as switches()
+        # used to compute them on every call, so the same floats.
+        h = arm.homing
+        spans = []
+        for j in range(3):
+            edge = h.switch_edge_rad[j] + options.switch_offset_rad[j]
+            other = edge + h.search_direction[j] * h.switch_width_rad[j]
+            spans.append((min(edge, other), max(edge, other)))
+        self._switch_spans = tuple(spans)
         self._q = [min(self._hi[j], max(self._lo[j], float(options.initial_q_rad[j]))) for j in range(3)]
         self._qd = [0.0, 0.0, 0.0]
         self._t = float(t0_s)
@@ -242,7 +263,7 @@ class SimArm:
         """Latched faults, names from ``drivers.base.DEVICE_FAULTS``."""
         with self._lock:
             self._sync_latches()
-            return frozenset(self._latched)
+            return frozenset(self._latched) if self._latched else _NO_FAULTS
 
     @property
     def estop_input(self) -> bool:
@@ -308,17 +329,22 @@ class SimArm:
         """Home switches: closed over [edge, edge + search_direction * width] of ``arm.homing``
         (shifted by ``switch_offset_rad``), or as forced by the fault injection."""
         with self._lock:
-            h = self.arm.homing
-            out = []
-            for j in range(3):
-                forced = self.faults.switch_forced[j]
-                if forced is not None:
-                    out.append(bool(forced))
-                    continue
-                edge = h.switch_edge_rad[j] + self.options.switch_offset_rad[j]
-                other = edge + h.search_direction[j] * h.switch_width_rad[j]
-                out.append(min(edge, other) <= self._q[j] <= max(edge, other))
-            return tuple(out)  # type: ignore[return-value]
+            return self._switches()
+
+    def sample(self) -> tuple[tuple[int, int, int], tuple[bool, bool, bool], bool, tuple[bool, bool, bool],
+                              frozenset[str], float, Vec3, Vec3]:
+        """What a device reports in one reply, under one lock: (:meth:`counts`, :meth:`switches`,
+        :attr:`estop_input`, :attr:`enabled`, :attr:`latched`, :attr:`time_s`, :attr:`applied`,
+        the true velocities [rad/s]).  Same values (and the same count-noise draws) as those
+        calls one after the other."""
+        with self._lock:
+            f = self.faults
+            if f.estop_pressed or f.amplifier_fault or f.encoder_error:
+                self._sync_latches()
+            e = self._enabled
+            return (self.counts(), self._switches(), f.estop_pressed, (e, e, e),
+                    frozenset(self._latched) if self._latched else _NO_FAULTS, self._t,
+                    tuple(self._applied), tuple(self._qd))  # type: ignore[return-value]
 
     # -- device rules -------------------------------------------------------------------------
     def command(self, u: Sequence[float]) -> None:
@@ -330,14 +356,11 @@ class SimArm:
         """
         if len(u) != 3:
             raise ValueError(f"a command needs 3 outputs, got {len(u)}")
-        req = []
-        for v in u:
-            x = float(v)
-            if not math.isfinite(x):
-                x = 0.0
-            req.append(1.0 if x > 1.0 else (-1.0 if x < -1.0 else x))
+        req = [_unit(u[0]), _unit(u[1]), _unit(u[2])]
         with self._lock:
-            self._sync_latches()
+            f = self.faults
+            if f.estop_pressed or f.amplifier_fault or f.encoder_error:
+                self._sync_latches()
             self._requested = req
             self._last_feed_s = self._t
             self._update_applied()
@@ -410,7 +433,9 @@ class SimArm:
         if not math.isfinite(t_s):
             raise ValueError(f"advance_to needs a finite time, got {t_s!r}")
         with self._lock:
-            self._sync_latches()
+            f = self.faults
+            if f.estop_pressed or f.amplifier_fault or f.encoder_error:
+                self._sync_latches()   # (inline: the test below is all it does when no cause is present)
             while self._t < t_s - _TIME_EPS_S:
                 t_end = t_s
                 if self._enabled:
@@ -424,6 +449,13 @@ class SimArm:
             self._t = max(self._t, t_s)  # a remainder below _TIME_EPS_S is not integrated
 
     # -- internals ------------------------------------------------------------------------------
+    def _switches(self) -> tuple[bool, bool, bool]:
+        forced = self.faults.switch_forced
+        q, (s0, s1, s2) = self._q, self._switch_spans
+        return (s0[0] <= q[0] <= s0[1] if forced[0] is None else bool(forced[0]),
+                s1[0] <= q[1] <= s1[1] if forced[1] is None else bool(forced[1]),
+                s2[0] <= q[2] <= s2[1] if forced[2] is None else bool(forced[2]))
+
     def _raw_counts(self) -> tuple[int, int, int]:
         q, k = self._q, self._scale
         return int(round(q[0] * k[0])), int(round(q[1] * k[1])), int(round(q[2] * k[2]))
@@ -458,7 +490,7 @@ class SimArm:
         self._applied = list(self._requested) if self._enabled else [0.0, 0.0, 0.0]
 
     def _integrate(self, span_s: float) -> None:
-        n = max(1, math.ceil(span_s / self.options.step_s - 1e-9))
+        n = max(1, math.ceil(span_s / self._step_s - 1e-9))
         dt = span_s / n
         x = np.array(self._q + self._qd, dtype=np.float64)
         u = np.array(self._applied, dtype=np.float64)
@@ -471,6 +503,14 @@ class SimArm:
             else:
                 # Free motion until a joint reaches an end stop (the compiled loop stops there).
                 taken, out = plant_model.rk4_run(self._params, x, u, dt, n, self._lo_array, self._hi_array)
+                if taken == n:
+                    # The rest of the span free (every cycle of a normal run): what the general
+                    # path below does for it (timers restart, x = out[6:], n = 0), in fewer steps.
+                    if self._stall_time_s[0] or self._stall_time_s[1] or self._stall_time_s[2]:
+                        self._stall_time_s = [0.0, 0.0, 0.0]
+                    s = out.tolist()
+                    self._q, self._qd = s[6:9], s[9:]
+                    return
             steps = abs(taken)
             if taken > 0 or steps > 1:
                 # At least one free step: no joint was stalled, so the over-current timers restart
