@@ -73,16 +73,21 @@ class Segment:
     c0: tuple[float, float, float] | None = None
     c1: tuple[float, float, float] | None = None
 
+    def __post_init__(self) -> None:
+        # q0 and q1 - q0 as arrays, once: sample() runs every control cycle (the same numpy
+        # operations as converting the tuples there, so the same floats).
+        object.__setattr__(self, "_q0_array", np.array(self.q0))
+        object.__setattr__(self, "_dq_array", np.subtract(self.q1, self.q0))
+
     def sample(self, t: float, geometry: Geometry | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        zero = np.zeros(3)
         if self.kind == "hold":
-            return np.array(self.q0), zero, zero.copy()
+            return self._q0_array.copy(), np.zeros(3), np.zeros(3)
         dur = self.t1_s - self.t0_s
         tau = min(1.0, max(0.0, (t - self.t0_s) / dur))
         s, ds, dds = quintic(tau)
         if self.kind == "move":
-            dq = np.subtract(self.q1, self.q0)
-            return np.add(self.q0, s * dq), (ds / dur) * dq, (dds / (dur * dur)) * dq
+            dq = self._dq_array
+            return self._q0_array + s * dq, (ds / dur) * dq, (dds / (dur * dur)) * dq
         assert geometry is not None and self.c0 is not None and self.c1 is not None
         dc = np.subtract(self.c1, self.c0)
         x = np.add(self.c0, s * dc)
