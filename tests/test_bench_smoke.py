@@ -23,6 +23,21 @@ CASES = {
 }
 
 
+def test_scenario_speed_against_another_tree_prints_the_ratio() -> None:
+    """--against with this very tree: both medians and a ratio near 1 (not asserted: noise)."""
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "scenario_speed.py"), "--runs", "1", "--controllers",
+                           "pd", "--against", str(ROOT)], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout)["results"]["pd"]
+    assert result["this_x_real_time"] > 0 and result["against_x_real_time"] > 0 and result["ratio"] > 0
+
+
+def test_scenario_speed_refuses_a_directory_that_is_not_a_checkout(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "scenario_speed.py"), "--against", str(tmp_path)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "not a checkout of this project" in proc.stderr
+
+
 @pytest.mark.parametrize("script", sorted(CASES))
 def test_benchmark_runs_and_prints_json(script: str) -> None:
     args, pick = CASES[script]
