@@ -34,6 +34,7 @@ from config.schema import spec
 from controller.base import ControlOutput, ControllerDiverged, Reference, TrackingController
 from controller.pd import TrackingGains, Vec3, gains_arrays, law_inputs, law_terms, require_finite, to_u_scale
 from controller.jit import kernel
+from controller import plant_model
 from controller.plant_model import PlantParams, _inverse_mass_bias, _mass_at
 from controller.rvfl import RVFLNet
 
@@ -333,3 +334,13 @@ class DHPController(TrackingController):
                 raise ControllerDiverged(who, v)
             if v > self.config.weight_bound:
                 raise ControllerDiverged(who, v, self.config.weight_bound)
+
+
+def _first_calls() -> None:
+    """The first call of a compiled function costs ~0.3 ms of numba dispatch set-up: at import."""
+    q = np.array([0.0, 0.4, -0.9])
+    DHPController(DHPConfig(), plant_model.nominal_params(), 0).step(q, np.zeros(3), Reference.hold(q), 0.01)
+    supervisory_term(SupervisoryConfig(), (0.0, 0.0, 0.0))
+
+
+_first_calls()

@@ -19,25 +19,39 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 
 import numba
+import numpy as np
 
 F = TypeVar("F", bound=Callable[..., Any])
 
 
 def kernel(signature: str) -> Callable[[F], F]:
-    """``numba.njit(signature)``, cached on disk where possible, releasing the GIL while it runs
-    (the daemon's socket server keeps running during a kernel).
+    """``numba.njit(signature)``, cached on disk where possible.
+
+    The kernels keep the GIL (numba's ``nogil`` is off on purpose): they run for microseconds, too
+    short for another thread to use, and a control cycle that let go of the GIL in the middle would
+    have to wait to get it back from the socket server (up to the interpreter's switch interval,
+    5 ms) before it could write the outputs.
 
     Raises:
         numba.core.errors.TypingError: the function does not compile for ``signature`` (at import).
     """
     def wrap(fn: F) -> F:
         try:
-            return numba.njit(signature, cache=True, nogil=True)(fn)  # type: ignore[no-any-return]
+            return numba.njit(signature, cache=True)(fn)  # type: ignore[no-any-return]
         except RuntimeError:
             # numba raises RuntimeError("cannot cache function ...") when no cache directory is
             # writable (a read-only install without NUMBA_CACHE_DIR): compile without a cache.
-            return numba.njit(signature, cache=False, nogil=True)(fn)  # type: ignore[no-any-return]
+            return numba.njit(signature, cache=False)(fn)  # type: ignore[no-any-return]
     return wrap
 
+
+@kernel("float64(float64[::1])")
+def _first(x: np.ndarray) -> float:
+    return x[0]
+
+
+# The first call of any compiled function initialises numba's runtime (~10 ms here): do it now, at
+# import, so that it never lands in a control cycle (the first powered cycle would overrun).
+_first(np.zeros(1))
 
 __all__ = ["kernel"]

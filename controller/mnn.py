@@ -29,6 +29,7 @@ from controller.base import ControlOutput, ControllerDiverged, Reference, Tracki
 from controller.jit import kernel
 from controller.pd import (ROW_E, ROW_E2, ROW_S, ROW_U_D, ROW_U_PD, TrackingGains, gains_arrays, law_inputs, law_terms,
                            require_finite)
+from controller import plant_model
 from controller.plant_model import PlantParams
 
 Vec2 = tuple[float, float]
@@ -182,3 +183,12 @@ class MNNController(TrackingController):
         return ControlOutput(u=out[ROW_U], U_A=out[ROW_U_A], U_PD=terms[ROW_U_PD], U_S=out[ROW_U_S],
                              U_D=terms[ROW_U_D], e=terms[ROW_E], e2=terms[ROW_E2], s=terms[ROW_S],
                              weight_norms=norms)
+
+
+def _first_calls() -> None:
+    """The first call of a compiled function costs ~0.3 ms of numba dispatch set-up: at import."""
+    q = np.array([0.0, 0.4, -0.9])
+    MNNController(MNNConfig(), plant_model.nominal_params(), 0).step(q, np.zeros(3), Reference.hold(q), 0.01)
+
+
+_first_calls()

@@ -181,3 +181,12 @@ class PDController(TrackingController):
         require_finite("u", terms[0].tolist())
         u, e, e2, s, u_pd, u_d = terms
         return ControlOutput(u=u, U_A=zeros3(), U_PD=u_pd, U_S=zeros3(), U_D=u_d, e=e, e2=e2, s=s)
+
+
+def _first_calls() -> None:
+    """The first call of a compiled function costs ~0.3 ms of numba dispatch set-up: at import."""
+    PDController(PDConfig(), plant_model.nominal_params()).step((0.0, 0.4, -0.9), (0.0, 0.0, 0.0),
+                                                               Reference.hold(np.array([0.0, 0.4, -0.9])), 0.01)
+
+
+_first_calls()

@@ -387,3 +387,19 @@ def rk4_floats(params: PlantParams, x: tuple[float, float, float, float, float, 
     floats, u [-] held, no disturbance: the same numbers as ``rk4_step(..., dt, substeps=1)``."""
     _, out = rk4_run(params, np.array(x, dtype=np.float64), np.array(u, dtype=np.float64), dt, 1)
     return tuple(out[6:].tolist())  # type: ignore[return-value]
+
+
+def _first_calls() -> None:
+    """Call every kernel of this module once with valid inputs: the first call of a compiled
+    function costs ~0.3 ms of numba dispatch set-up, which must happen at import, not in a cycle."""
+    p = nominal_params()
+    q, v = (0.0, 0.4, -0.9), (0.0, 0.0, 0.0)
+    accel(p, q, v, v)
+    bias_forces(p, q, v)
+    inverse_mass_bias(p, q, v)
+    inverse_mass_times(p, q, v)
+    mass_matrix(p, q)
+    rk4_run(p, np.zeros(6), np.zeros(3), 1e-3, 1)
+
+
+_first_calls()

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import statistics
 import subprocess
 import sys
 from pathlib import Path
@@ -66,6 +67,55 @@ def test_kernels_are_compiled_at_import_and_never_again() -> None:
         pm._rk4_run(pm.nominal_params().coefficient_array, counts, np.zeros(3), np.zeros(3), 0.001, 1,
                     np.zeros(3), np.zeros(3), np.zeros(12))
     assert len(pm._rk4_run.signatures) == 1
+
+
+FIRST_CALL_PROBE = """
+import json, statistics, time
+import numpy as np
+from controller import plant_model as pm
+from controller.base import Reference
+from controller.factory import ControllersConfig, make_controller
+model = pm.nominal_params()
+q = np.array([0.0, 0.4, -0.9])
+ratios = {}
+for name in ("pd", "mnn", "dhp"):
+    ctrl = make_controller(name, ControllersConfig(), model, 0)
+    times = []
+    for k in range(51):
+        t = time.perf_counter(); ctrl.step(q + 1e-4 * k, np.zeros(3), Reference.hold(q), 0.01)
+        times.append(time.perf_counter() - t)
+    ratios[name] = times[0] / statistics.median(times[1:])
+x, u = np.zeros(6), np.zeros(3)
+times = []
+for k in range(51):
+    t = time.perf_counter(); pm.rk4_run(model, x, u, 1e-3, 10); times.append(time.perf_counter() - t)
+ratios["plant"] = times[0] / statistics.median(times[1:])
+print(json.dumps(ratios))
+"""
+
+
+def test_the_first_step_after_import_costs_no_compiler_start_up() -> None:
+    """numba sets up its runtime and each function's dispatch on the first call (~10 ms, then
+    ~0.3 ms a function: 100 to 2000 times a later call).  The controller modules make those first
+    calls at import, so a fresh process's first controller step and first plant step are within a
+    small factor of the later ones (cold caches only) and never a cycle overrun."""
+    runs = []
+    for _ in range(3):                   # three fresh processes: the median of each ratio
+        proc = subprocess.run([sys.executable, "-c", FIRST_CALL_PROBE], cwd=ROOT, capture_output=True, text=True,
+                              timeout=300)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    ratios = {key: statistics.median(run[key] for run in runs) for key in runs[0]}
+    assert max(ratios.values()) < 30, runs
+
+
+def test_kernels_keep_the_gil() -> None:
+    """A cycle that released the GIL inside a microsecond kernel would wait for it back (up to the
+    switch interval) while the socket server holds it: the kernels are compiled without nogil."""
+    from controller.mnn import _mnn_step
+    from controller.pd import law_terms
+    for dispatcher in (pm._rk4_run, pm._accel, _internal_loop, law_terms, _mnn_step):
+        assert not dispatcher.targetoptions.get("nogil", False), dispatcher
 
 
 def test_a_kernel_compiles_without_any_writable_cache(monkeypatch: pytest.MonkeyPatch) -> None:
