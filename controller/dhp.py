@@ -99,9 +99,16 @@ def supervisory(phi: float, sigma: float, b: np.ndarray, s: np.ndarray, u_s: np.
 
 
 def supervisory_term(cfg: SupervisoryConfig, s: Sequence[float]) -> tuple[Vec3, tuple[bool, bool, bool]]:
-    """u_S = I* (b + sigma) sgn(s) and I* (True where |s_j| >= Phi) for s [rad/s]."""
+    """u_S = I* (b + sigma) sgn(s) and I* (True where |s_j| >= Phi) for s [rad/s].
+
+    Raises:
+        ValueError: s does not hold three values.
+    """
+    s_arr = np.array(s, dtype=np.float64)
+    if s_arr.shape != (3,):
+        raise ValueError(f"the supervisory term needs s of the three joints, got shape {s_arr.shape}")
     u_s, active = np.empty(3), np.empty(3)
-    supervisory(cfg.phi, cfg.sigma, np.array(cfg.b, dtype=np.float64), np.array(s, dtype=np.float64), u_s, active)
+    supervisory(cfg.phi, cfg.sigma, np.array(cfg.b, dtype=np.float64), s_arr, u_s, active)
     return tuple(u_s.tolist()), tuple(bool(v) for v in active)  # type: ignore[return-value]
 
 

@@ -256,10 +256,18 @@ def rk4_run(params: PlantParams, x: np.ndarray, u: np.ndarray, dt: float, n: int
     held, stopping after the first step that leaves lo < q < hi (the simulated arm's end stops).
 
     Returns (steps taken, negated if the last step left the box; a (12,) array: the state before
-    the last step, then after it).  Every array argument is float64 and contiguous.
+    the last step, then after it).
+
+    Raises:
+        ValueError: x is not of shape (6,) or u, lo, hi, tau_d not of shape (3,) (the compiled
+            kernel does not check bounds, so the shapes are checked here).
+        TypeError: an array is not contiguous float64 (numba finds no matching signature).
     """
-    out = np.empty(12)
     t = _ZERO3_ARRAY if tau_d is None else tau_d
+    if x.shape != (6,) or u.shape != (3,) or lo.shape != (3,) or hi.shape != (3,) or t.shape != (3,):
+        raise ValueError(f"rk4_run needs x of shape (6,) and u, lo, hi, tau_d of shape (3,), got "
+                         f"{x.shape}, {u.shape}, {lo.shape}, {hi.shape}, {t.shape}")
+    out = np.empty(12)
     taken = _rk4_run(params.coefficient_array, x, u, t, dt, n, lo, hi, out)
     return taken, out
 

@@ -109,6 +109,22 @@ def test_the_first_step_after_import_costs_no_compiler_start_up() -> None:
     assert max(ratios.values()) < 30, runs
 
 
+def test_the_python_side_checks_the_shapes_the_kernels_trust() -> None:
+    """numba does not check bounds: a wrong-sized array must be refused before the kernel runs."""
+    from controller.dhp import SupervisoryConfig, supervisory_term
+    p = pm.nominal_params()
+    with pytest.raises(ValueError, match="shape"):
+        pm.rk4_run(p, np.zeros(3), np.zeros(3), 1e-3, 1)
+    with pytest.raises(ValueError, match="shape"):
+        pm.rk4_run(p, np.zeros(6), np.zeros(2), 1e-3, 1)
+    with pytest.raises(ValueError, match="shape"):
+        pm.rk4_run(p, np.zeros(6), np.zeros(3), 1e-3, 1, lo=np.zeros(1))
+    with pytest.raises(TypeError):
+        pm.rk4_run(p, np.zeros(6, dtype=np.float32), np.zeros(3), 1e-3, 1)
+    with pytest.raises(ValueError, match="three joints"):
+        supervisory_term(SupervisoryConfig(), (0.1, 0.2))
+
+
 def test_kernels_keep_the_gil() -> None:
     """A cycle that released the GIL inside a microsecond kernel would wait for it back (up to the
     switch interval) while the socket server holds it: the kernels are compiled without nogil."""
