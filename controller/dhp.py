@@ -107,8 +107,11 @@ def supervisory_term(cfg: SupervisoryConfig, s: Sequence[float]) -> tuple[Vec3, 
     s_arr = np.array(s, dtype=np.float64)
     if s_arr.shape != (3,):
         raise ValueError(f"the supervisory term needs s of the three joints, got shape {s_arr.shape}")
+    b = np.array(cfg.b, dtype=np.float64)
+    if b.shape != (3,):
+        raise ValueError(f"supervisory.b needs three joints' values, got {len(cfg.b)}")
     u_s, active = np.empty(3), np.empty(3)
-    supervisory(cfg.phi, cfg.sigma, np.array(cfg.b, dtype=np.float64), s_arr, u_s, active)
+    supervisory(cfg.phi, cfg.sigma, b, s_arr, u_s, active)
     return tuple(u_s.tolist()), tuple(bool(v) for v in active)  # type: ignore[return-value]
 
 
@@ -261,11 +264,13 @@ class DHPController(TrackingController):
         # The critic's pre-activation at s is c0_i + c1_i s.
         self._c0 = np.array([c.input_weights[0] * (c.kappa[0] * half_beta) for c in self._critics])
         self._c1 = np.array([c.input_weights[1] * (c.kappa[1] * half_beta) for c in self._critics])
+        self._lambda, self._k_d = gains_arrays(config.gains)
         # Per joint: a = 1 - K_D, Gamma_A, Gamma_C, R.
         self._joint = np.array([(1.0 - config.gains.k_d[j], config.learning_rate_actor[j],
                                  config.learning_rate_critic[j], config.r[j]) for j in range(3)])
-        self._lambda, self._k_d = gains_arrays(config.gains)
         self._b = np.array(config.supervisory.b, dtype=np.float64)
+        if self._b.shape != (3,):   # the kernels do not check bounds
+            raise ValueError(f"supervisory.b needs three joints' values, got {len(config.supervisory.b)}")
         self._wa = np.zeros((3, n))
         self._wc = np.zeros((3, n))
 

@@ -9,19 +9,53 @@ kernels run as ordinary Python, so there is still one implementation of each for
 
 Every kernel is declared with an explicit signature, so it is compiled when its module is
 imported, never inside a control cycle (a first-call compile would be a multi-second overrun).
-The machine code is cached on disk (``__pycache__`` beside the source, or ``NUMBA_CACHE_DIR``:
-the systemd unit points it at the service's cache directory); where no cache location is writable
-the kernel is compiled in memory instead, which only costs start-up time.
+The machine code is cached on disk, in a directory named after a hash of every kernel module's
+source and the numba version (:data:`CACHE_DIR`, under ``NUMBA_CACHE_DIR`` where that is set, as
+the systemd unit does, else under ``controller/__pycache__``).  numba itself judges a cache entry
+only by its own file's size and time stamp, so a kernel that calls another module's kernel (DHP
+and PD call the plant model's) would keep running the old machine code after that module
+changed; a new directory for every change of any kernel source rules that out.  Where no cache
+directory is writable the kernels are compiled in memory instead, which only costs start-up time.
+Old directories are not removed (a few hundred kB each).
 """
 from __future__ import annotations
 
+import hashlib
+import os
+import tempfile
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 import numba
 import numpy as np
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+#: The modules that define kernels (or that kernels call): their sources name the cache directory.
+KERNEL_SOURCES = ("jit.py", "plant_model.py", "pd.py", "dhp.py", "mnn.py")
+
+
+def _cache_dir() -> Path | None:
+    """The writable cache directory for this exact set of kernel sources, or None (no cache)."""
+    here = Path(__file__).resolve().parent
+    digest = hashlib.sha256(numba.__version__.encode())
+    for name in KERNEL_SOURCES:
+        digest.update((here / name).read_bytes())
+    base = Path(os.environ["NUMBA_CACHE_DIR"]) if os.environ.get("NUMBA_CACHE_DIR") else here / "__pycache__"
+    path = base / f"scorbot-kernels-{digest.hexdigest()[:16]}"
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=path).close()       # writable, as numba will need it
+    except OSError:
+        return None
+    return path
+
+
+#: Where the kernels' machine code is cached (None: compiled in memory at every start).
+CACHE_DIR = _cache_dir()
+if CACHE_DIR is not None:
+    numba.config.CACHE_DIR = str(CACHE_DIR)   # numba's first cache locator: "user provided"
 
 
 def kernel(signature: str) -> Callable[[F], F]:
@@ -36,12 +70,14 @@ def kernel(signature: str) -> Callable[[F], F]:
         numba.core.errors.TypingError: the function does not compile for ``signature`` (at import).
     """
     def wrap(fn: F) -> F:
-        try:
-            return numba.njit(signature, cache=True)(fn)  # type: ignore[no-any-return]
-        except RuntimeError:
-            # numba raises RuntimeError("cannot cache function ...") when no cache directory is
-            # writable (a read-only install without NUMBA_CACHE_DIR): compile without a cache.
-            return numba.njit(signature, cache=False)(fn)  # type: ignore[no-any-return]
+        if CACHE_DIR is not None:
+            try:
+                return numba.njit(signature, cache=True)(fn)  # type: ignore[no-any-return]
+            except RuntimeError:
+                # numba raises RuntimeError("cannot cache function ...") when no cache location
+                # works after all: compile without a cache.
+                pass
+        return numba.njit(signature, cache=False)(fn)  # type: ignore[no-any-return]
     return wrap
 
 
@@ -54,4 +90,4 @@ def _first(x: np.ndarray) -> float:
 # import, so that it never lands in a control cycle (the first powered cycle would overrun).
 _first(np.zeros(1))
 
-__all__ = ["kernel"]
+__all__ = ["CACHE_DIR", "KERNEL_SOURCES", "kernel"]

@@ -147,6 +147,8 @@ class MNNController(TrackingController):
         self.seed = seed
         low, high = config.hidden_weight_range
         self._v0 = np.random.default_rng(seed).uniform(low, high, size=(N_INPUTS, config.n_hidden))
+        if len(config.input_scale) != 5:   # the kernel does not check bounds
+            raise ValueError(f"input_scale needs 5 values (e_d, e_d', q_d, q_d', q_d''), got {len(config.input_scale)}")
         self._scale = np.concatenate(([1.0], np.repeat(config.input_scale, 3)))
         self._lambda, self._k_d = gains_arrays(config.gains)
         self.reset()

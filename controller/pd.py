@@ -151,8 +151,16 @@ def require_finite(quantity: str, values: Sequence[float]) -> None:
 
 
 def gains_arrays(gains: TrackingGains) -> tuple[np.ndarray, np.ndarray]:
-    """Lambda and K_D as the float64 arrays :func:`law_terms` takes."""
-    return np.array(gains.lambda_, dtype=np.float64), np.array(gains.k_d, dtype=np.float64)
+    """Lambda and K_D as the float64 arrays :func:`law_terms` takes.
+
+    Raises:
+        ValueError: either does not hold one value per joint (the kernels do not check bounds).
+    """
+    lam, kd = np.array(gains.lambda_, dtype=np.float64), np.array(gains.k_d, dtype=np.float64)
+    if lam.shape != (3,) or kd.shape != (3,):
+        raise ValueError(f"gains need lambda_ and k_d of three joints each, got {len(gains.lambda_)} and "
+                         f"{len(gains.k_d)} values")
+    return lam, kd
 
 
 def zeros3() -> np.ndarray:

@@ -259,10 +259,12 @@ def rk4_run(params: PlantParams, x: np.ndarray, u: np.ndarray, dt: float, n: int
     the last step, then after it).
 
     Raises:
-        ValueError: x is not of shape (6,) or u, lo, hi, tau_d not of shape (3,) (the compiled
+        ValueError: n < 1, or x is not of shape (6,) or u, lo, hi, tau_d not of shape (3,) (the compiled
             kernel does not check bounds, so the shapes are checked here).
         TypeError: an array is not contiguous float64 (numba finds no matching signature).
     """
+    if n < 1:
+        raise ValueError(f"rk4_run needs at least one step, got n = {n}")
     t = _ZERO3_ARRAY if tau_d is None else tau_d
     if x.shape != (6,) or u.shape != (3,) or lo.shape != (3,) or hi.shape != (3,) or t.shape != (3,):
         raise ValueError(f"rk4_run needs x of shape (6,) and u, lo, hi, tau_d of shape (3,), got "

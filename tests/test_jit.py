@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -146,3 +147,68 @@ def test_a_kernel_compiles_without_any_writable_cache(monkeypatch: pytest.Monkey
         return 2.0 * x
 
     assert twice(1.5) == 3.0
+
+
+CACHE_PROBE = """
+import json, numpy as np
+import controller.jit as jit
+from controller import plant_model as pm
+from controller.base import Reference
+from controller.pd import PDConfig, PDController
+q = np.array([0.1, 0.5, -0.8])
+out = PDController(PDConfig(), pm.nominal_params()).step(q, np.zeros(3), Reference.hold(q + 0.01), 0.01)
+print(json.dumps({"u": out.u.tolist(), "cache": str(jit.CACHE_DIR)}))
+"""
+
+
+def test_a_changed_kernel_module_is_never_run_from_a_stale_cache(tmp_path: Path) -> None:
+    """numba validates a cached kernel by its own file only; PD's law_terms calls the plant model's
+    kernel.  Editing plant_model.py alone must still change what PD computes (the cache directory
+    is named after every kernel source)."""
+    tree = tmp_path / "tree"
+    for package in ("controller", "config"):
+        shutil.copytree(ROOT / package, tree / package, ignore=shutil.ignore_patterns("__pycache__"))
+    env = {**os.environ, "PYTHONPATH": str(tree), "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+
+    def probe(**extra: str) -> dict:
+        proc = subprocess.run([sys.executable, "-c", CACHE_PROBE], cwd=tree, capture_output=True, text=True,
+                              timeout=300, env={**env, **extra})
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
+    before = probe()
+    assert probe() == before                              # the second start loads the cache
+    source = tree / "controller" / "plant_model.py"
+    text = source.read_text()
+    assert "m11 = c[_C_I1] + " in text
+    source.write_text(text.replace("m11 = c[_C_I1] + ", "m11 = 2.0 * c[_C_I1] + ", 1))
+    after = probe()
+    assert after["cache"] != before["cache"] and after["u"] != before["u"]
+    assert after["u"] == probe(NUMBA_DISABLE_JIT="1")["u"]   # what the edited source says
+
+
+def test_every_module_with_kernels_names_the_cache() -> None:
+    """A kernel module left out of KERNEL_SOURCES could be run stale after an edit."""
+    from controller import jit
+    with_kernels = sorted(p.name for p in (ROOT / "controller").glob("*.py") if "@kernel(" in p.read_text())
+    assert set(with_kernels) <= set(jit.KERNEL_SOURCES), with_kernels
+
+
+def test_wrong_sized_config_tuples_are_refused_before_any_kernel_reads_them() -> None:
+    """Configs built in Python skip the loader's length checks; the kernels do not check bounds."""
+    from controller.dhp import DHPConfig, DHPController, SupervisoryConfig, supervisory_term
+    from controller.mnn import MNNConfig, MNNController
+    from controller.pd import PDConfig, PDController, TrackingGains
+    model = pm.nominal_params()
+    with pytest.raises(ValueError, match="three joints"):
+        PDController(PDConfig(gains=TrackingGains(lambda_=(1.0,))), model)          # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="three joints"):
+        DHPController(DHPConfig(gains=TrackingGains(k_d=(1.2, 1.2))), model, 0)     # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="supervisory.b"):
+        DHPController(DHPConfig(supervisory=SupervisoryConfig(b=(0.1,))), model, 0)  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="supervisory.b"):
+        supervisory_term(SupervisoryConfig(b=(0.1,)), (0.0, 0.0, 0.0))              # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="input_scale"):
+        MNNController(MNNConfig(input_scale=(1.0, 1.0)), model, 0)                  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="at least one step"):
+        pm.rk4_run(model, np.zeros(6), np.zeros(3), 1e-3, 0)
