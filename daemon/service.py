@@ -128,6 +128,12 @@ class Service:
             return EXIT_RUNTIME
         log.info("driver_open", driver=cfg.driver, period_s=cfg.loop.period_s, run_dir=str(run_dir),
                  config=cfg.sources.get("entry"))
+        from controller import jit
+        if jit.CACHE_DIR is None:
+            # Not an error: every start compiles the kernels in memory (a few seconds before READY).
+            log.warning("kernel_cache_unwritable", detail="no writable NUMBA_CACHE_DIR or controller/__pycache__")
+        else:
+            log.info("kernel_cache", path=str(jit.CACHE_DIR))
         return self._serve(loop, server)
 
     def _serve(self, loop: Any, server: OperatorServer) -> int:

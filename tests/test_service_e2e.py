@@ -168,6 +168,8 @@ def test_sigterm_while_running_stops_under_control_with_complete_telemetry(tmp_p
     events = d.log_events()
     names = [e["event"] for e in events]
     assert names.index("shutdown_requested") < names.index("stopped")
+    [cache] = [e for e in events if e["event"] == "kernel_cache"]     # where the compiled kernels live
+    assert "scorbot-kernels-" in cache["path"]
     [stopped] = [e for e in events if e["event"] == "stopped"]
     assert stopped["state"] == "DISABLED" and stopped["u"] == [0.0, 0.0, 0.0]   # powered off, zero output
 
