@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, ClassVar, TypeVar
 
+import numpy as np
+
 from controller.arm import ArmConfig
 
 Vec3 = tuple[float, float, float]
@@ -210,10 +212,19 @@ class Driver(ABC):
     def clamp_u(self, u: Sequence[float]) -> Vec3:
         """Saturate u to ``u_limit``; a non-finite entry becomes 0 (never full output)."""
         lim = self.u_limit
-        return _clamp(float(u[0]), lim[0]), _clamp(float(u[1]), lim[1]), _clamp(float(u[2]), lim[2])
+        return clamp_finite(float(u[0]), lim[0]), clamp_finite(float(u[1]), lim[1]), clamp_finite(float(u[2]), lim[2])
 
 
-def _clamp(v: float, lim: float) -> float:
+def floats3(v: Any) -> Vec3:
+    """A 3-sequence (tuple, list, numpy array) as a tuple of Python floats (a copy nothing else
+    changes; an ndarray goes through tolist: 3 Python numbers at once, cheaper than 3 numpy scalars)."""
+    if v.__class__ is np.ndarray:
+        v = v.tolist()
+    a, b, c = v
+    return float(a), float(b), float(c)
+
+
+def clamp_finite(v: float, lim: float) -> float:
     """max(-lim, min(lim, v)) for a finite v (the same float, signed zeros included: min and max
     keep their first argument unless a later one is strictly smaller/larger), else 0."""
     if not math.isfinite(v):

@@ -108,20 +108,18 @@ class LoopbackDriver(Driver):
             DriverIOError: the driver is not open.
             DriverTimeout: ``sim.faults.drop_replies`` drops this reply.
         """
-        if not self._open:
-            self._require_open()
+        self._require_open()
+        self._advance()
         sim = self._sim
-        sim.advance_to(self.clock() - self._t_open)
         if sim.faults.take_drop():
             self.stats.timeouts += 1
             raise DriverTimeout("loopback: the simulated device dropped its reply")
         counts, switches, estop_input, enabled, faults, t, applied, qd = sim.sample()
         self.stats.cycles += 1
-        # Positional, in the field order of Feedback (a third cheaper than keywords, every cycle):
-        # q_rad, counts, home_switch, estop_input, enabled, faults, device_time_s, output,
-        # qd_rad_s, referenced.
-        return Feedback(self.counts_to_rad(counts), counts, switches, estop_input, enabled, faults, t, applied,
-                        qd if self.options.report_velocity else None, self.options.sim.absolute_encoders)
+        return Feedback(q_rad=self.counts_to_rad(counts), counts=counts, home_switch=switches, estop_input=estop_input,
+                        enabled=enabled, faults=faults, device_time_s=t, output=applied,
+                        qd_rad_s=qd if self.options.report_velocity else None,
+                        referenced=self.options.sim.absolute_encoders)
 
     def write(self, command: Command) -> None:
         """``estop`` latches the e-stop; ``enable`` powers the axes on (refused by the device
@@ -131,10 +129,9 @@ class LoopbackDriver(Driver):
         Raises:
             DriverIOError: the driver is not open.
         """
-        if not self._open:
-            self._require_open()
+        self._require_open()
+        self._advance()
         sim = self._sim
-        sim.advance_to(self.clock() - self._t_open)
         if command.estop:
             sim.estop()
             self._pending.clear()

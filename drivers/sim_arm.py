@@ -36,6 +36,7 @@ from config.schema import spec
 from controller import plant_model
 from controller.arm import ArmConfig
 from controller.plant_model import PlantParams
+from drivers.base import clamp_finite
 
 Vec3 = tuple[float, float, float]
 
@@ -157,14 +158,6 @@ class FaultInjection:
 
 
 _NO_FAULTS: frozenset[str] = frozenset()
-
-
-def _unit(v: float) -> float:
-    """float(v) clamped to +-1; a non-finite value is 0."""
-    x = float(v)
-    if not math.isfinite(x):
-        return 0.0
-    return 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
 
 
 def _index(joint: int) -> int:
@@ -338,9 +331,8 @@ class SimArm:
         the true velocities [rad/s]).  Same values (and the same count-noise draws) as those
         calls one after the other."""
         with self._lock:
+            self._sync_latches()
             f = self.faults
-            if f.estop_pressed or f.amplifier_fault or f.encoder_error:
-                self._sync_latches()
             e = self._enabled
             return (self.counts(), self._switches(), f.estop_pressed, (e, e, e),
                     frozenset(self._latched) if self._latched else _NO_FAULTS, self._t,
@@ -356,11 +348,9 @@ class SimArm:
         """
         if len(u) != 3:
             raise ValueError(f"a command needs 3 outputs, got {len(u)}")
-        req = [_unit(u[0]), _unit(u[1]), _unit(u[2])]
+        req = [clamp_finite(float(u[0]), 1.0), clamp_finite(float(u[1]), 1.0), clamp_finite(float(u[2]), 1.0)]
         with self._lock:
-            f = self.faults
-            if f.estop_pressed or f.amplifier_fault or f.encoder_error:
-                self._sync_latches()
+            self._sync_latches()
             self._requested = req
             self._last_feed_s = self._t
             self._update_applied()
@@ -433,9 +423,7 @@ class SimArm:
         if not math.isfinite(t_s):
             raise ValueError(f"advance_to needs a finite time, got {t_s!r}")
         with self._lock:
-            f = self.faults
-            if f.estop_pressed or f.amplifier_fault or f.encoder_error:
-                self._sync_latches()   # (inline: the test below is all it does when no cause is present)
+            self._sync_latches()
             while self._t < t_s - _TIME_EPS_S:
                 t_end = t_s
                 if self._enabled:
@@ -503,14 +491,6 @@ class SimArm:
             else:
                 # Free motion until a joint reaches an end stop (the compiled loop stops there).
                 taken, out = plant_model.rk4_run(self._params, x, u, dt, n, self._lo_array, self._hi_array)
-                if taken == n:
-                    # The rest of the span free (every cycle of a normal run): what the general
-                    # path below does for it (timers restart, x = out[6:], n = 0), in fewer steps.
-                    if self._stall_time_s[0] or self._stall_time_s[1] or self._stall_time_s[2]:
-                        self._stall_time_s = [0.0, 0.0, 0.0]
-                    s = out.tolist()
-                    self._q, self._qd = s[6:9], s[9:]
-                    return
             steps = abs(taken)
             if taken > 0 or steps > 1:
                 # At least one free step: no joint was stalled, so the over-current timers restart

@@ -106,29 +106,26 @@ def test_counts_to_rad_is_the_comprehension(counts):
 
 
 def _reference_integrate(self: SimArm, span_s: float) -> None:
-    """SimArm._integrate before the free-motion shortcut (the general loop only)."""
+    """SimArm._integrate as session 1 wrote it, before the compiled RK4 run: one RK4 step at a time
+    (plant_model.rk4_floats), each checked against the end stops and the locked rotors."""
     n = max(1, math.ceil(span_s / self.options.step_s - 1e-9))
     dt = span_s / n
-    x = np.array(self._q + self._qd, dtype=np.float64)
-    u = np.array(self._applied, dtype=np.float64)
-    while n > 0:
+    lo1, lo2, lo3 = self._lo
+    hi1, hi2, hi3 = self._hi
+    x = (*self._q, *self._qd)
+    u = tuple(self._applied)
+    for _ in range(n):
+        x0 = x
+        x = plant_model.rk4_floats(self._params, x0, u, dt)
         stalled = self.faults.stalled
-        if stalled[0] or stalled[1] or stalled[2]:
-            taken, out = plant_model.rk4_run(self._params, x, u, dt, 1)
-            taken = -1
-        else:
-            taken, out = plant_model.rk4_run(self._params, x, u, dt, n, self._lo_array, self._hi_array)
-        steps = abs(taken)
-        if taken > 0 or steps > 1:
+        if (lo1 < x[0] < hi1 and lo2 < x[1] < hi2 and lo3 < x[2] < hi3
+                and not (stalled[0] or stalled[1] or stalled[2])):
             if self._stall_time_s[0] or self._stall_time_s[1] or self._stall_time_s[2]:
                 self._stall_time_s = [0.0, 0.0, 0.0]
-        if taken < 0:
-            x = np.array(self._constrain(tuple(out[:6].tolist()), tuple(out[6:].tolist()), dt), dtype=np.float64)
-            u = np.array(self._applied, dtype=np.float64)
-        else:
-            x = out[6:]
-        n -= steps
-    self._q, self._qd = x[:3].tolist(), x[3:].tolist()
+            continue
+        x = self._constrain(x0, x, dt)
+        u = tuple(self._applied)
+    self._q, self._qd = list(x[:3]), list(x[3:])
 
 
 def _state(sim: SimArm) -> tuple:
@@ -141,7 +138,7 @@ def _state(sim: SimArm) -> tuple:
     ((-0.3, ARM.limits.hard_max_rad[1] - 0.003, -0.6), (0.0, 0.9, 0.0), None),
     ((-0.3, 0.2, -0.6), (0.9, 0.4, -0.2), 1),                             # a locked rotor, over-current
 ])
-def test_integrate_is_the_general_loop_bit_for_bit(start, u, stall):
+def test_integrate_is_the_one_step_at_a_time_loop_bit_for_bit(start, u, stall):
     new = SimArm(ARM, SimArmOptions(initial_q_rad=start))
     ref = SimArm(ARM, SimArmOptions(initial_q_rad=start))
     ref._integrate = types.MethodType(_reference_integrate, ref)  # type: ignore[method-assign]
