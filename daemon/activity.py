@@ -15,7 +15,6 @@ runs the trajectory itself (phase 2).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
 
 import numpy as np
 
@@ -30,18 +29,10 @@ from daemon.motion import BrakingProfile, HoldProfile, Profile, reference_at
 from daemon.safety import POWERED, Event, SafetyConfig, SafetyMachine, State
 from daemon.sessions import ZERO3
 from daemon.telemetry import PHASE_APPROACH, PHASE_HOLD, PHASE_HOMING, PHASE_STOPPING, PHASE_TRAJECTORY
-from drivers.base import Driver, Vec3
+from drivers.base import Driver, Vec3, floats3
 
 #: ``fault(kind, cause, now_s, joint=None)``: latch a fault (the loop's fault path).
 FaultFn = Callable[..., None]
-
-
-def floats3(v: Any) -> Vec3:
-    """A 3-sequence (tuple, list, numpy array) as a tuple of Python floats."""
-    if v.__class__ is np.ndarray:
-        v = v.tolist()      # 3 Python numbers at once: faster than 3 numpy scalars
-    a, b, c = v
-    return float(a), float(b), float(c)
 
 
 class StateChanged(ControllerError):
@@ -84,8 +75,6 @@ class Activity:
         self.approach_end = 0.0         # loop time the approach profile ends [s]
         self.payload = False
         self.end_reason = ""            # why the current session ends when it does ("": by its state)
-        self._fe_floor = tuple(float(v) for v in safety.following_error_floor_rad)
-        self._fe_gain = tuple(float(v) for v in safety.following_error_gain_s)
 
     # ------------------------------------------------------------------ transitions
     def enter_enabled(self, now: float, hold_q: np.ndarray | None = None) -> None:
@@ -265,17 +254,12 @@ class Activity:
 
     def _following_error(self, ref: Reference, now: float) -> bool:
         """Latch following_error for the first joint past its limit; True if one was."""
-        q, q_d, qd_d = _floats(self._measured.q), _floats(ref.q), _floats(ref.qd)
-        floor, gain = self._fe_floor, self._fe_gain
+        q, q_d, qd_d = floats3(self._measured.q), floats3(ref.q), floats3(ref.qd)
         for j in range(3):
             e = abs(q[j] - q_d[j])
-            limit = floor[j] + gain[j] * abs(qd_d[j])     # SafetyConfig.following_error_limit
+            limit = self.safety.following_error_limit(j, qd_d[j])
             if e > limit:
                 self._fault("following_error", f"joint {j + 1}: |e| = {e:.4f} rad > {limit:.4f} rad", now, joint=j + 1)
                 return True
         return False
 
-
-def _floats(v: Any) -> list[float]:
-    """A 3-vector's values as Python floats (an ndarray through tolist: cheaper to index)."""
-    return v.tolist() if v.__class__ is np.ndarray else [float(x) for x in v]

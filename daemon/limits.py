@@ -20,10 +20,9 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
 from controller.arm import JointLimits
 from daemon.safety import SafetyConfig
+from drivers.base import floats3
 
 Vec3 = tuple[float, float, float]
 
@@ -38,26 +37,6 @@ class LimitResult:
     position_limited: tuple[bool, bool, bool] = (False, False, False)
     velocity_limited: tuple[bool, bool, bool] = (False, False, False)
     saturated: tuple[bool, bool, bool] = (False, False, False)
-
-
-_NONE3 = (False, False, False)
-
-
-def _result(u: Vec3, breach: int | None, nonfinite: int | None, pos_l: list[bool] | None,
-            vel_l: list[bool] | None, sat: list[bool] | None) -> LimitResult:
-    """``LimitResult(...)`` without the frozen dataclass's ``object.__setattr__`` per field (one a
-    cycle); None stands for no joint limited by that stage."""
-    r = object.__new__(LimitResult)
-    r.__dict__.update(u=u, soft_limit_breach=breach, nonfinite=nonfinite,
-                      position_limited=_NONE3 if pos_l is None else tuple(pos_l),
-                      velocity_limited=_NONE3 if vel_l is None else tuple(vel_l),
-                      saturated=_NONE3 if sat is None else tuple(sat))
-    return r
-
-
-def _as_list(v: Sequence[float]) -> Sequence[float]:
-    """An ndarray's values as Python floats (cheaper to index and compare); others as they are."""
-    return v.tolist() if v.__class__ is np.ndarray else v   # type: ignore[attr-defined]
 
 
 class LimitChain:
@@ -77,13 +56,13 @@ class LimitChain:
     def apply(self, u: Sequence[float], q: Sequence[float], qd: Sequence[float],
               homed: Sequence[bool]) -> LimitResult:
         deadband = self.safety.soft_limit_deadband_rad_s
-        q, qd = _as_list(q), _as_list(qd)
+        q, qd = floats3(q), floats3(qd)
         q_max, q_min, q_max_b, q_min_b = self._q_max, self._q_min, self._q_max_breach, self._q_min_breach
         v_cap, u_cap = self._v_cap, self.u_limit
         out = [0.0, 0.0, 0.0]
-        pos_l: list[bool] | None = None
-        vel_l: list[bool] | None = None
-        sat: list[bool] | None = None
+        pos_l = [False, False, False]
+        vel_l = [False, False, False]
+        sat = [False, False, False]
         breach: int | None = None
         nonfinite: int | None = None
         for j in range(3):
@@ -97,28 +76,21 @@ class LimitChain:
             if homed[j]:
                 if qj > q_max[j]:
                     if v > 0.0:
-                        v = 0.0
-                        pos_l = pos_l or [False, False, False]
-                        pos_l[j] = True
+                        v, pos_l[j] = 0.0, True
                     if qj > q_max_b[j] and qdj > deadband and breach is None:
                         breach = j + 1
                 elif qj < q_min[j]:
                     if v < 0.0:
-                        v = 0.0
-                        pos_l = pos_l or [False, False, False]
-                        pos_l[j] = True
+                        v, pos_l[j] = 0.0, True
                     if qj < q_min_b[j] and qdj < -deadband and breach is None:
                         breach = j + 1
             # 2. velocity: no drive that makes an over-speed joint faster.
             if abs(qdj) > v_cap[j] and v * qdj > 0.0:
-                v = 0.0
-                vel_l = vel_l or [False, False, False]
-                vel_l[j] = True
+                v, vel_l[j] = 0.0, True
             # 3. saturation.
             cap = u_cap[j]
             if v > cap or v < -cap:
-                v = max(-cap, min(cap, v))
-                sat = sat or [False, False, False]
-                sat[j] = True
+                v, sat[j] = max(-cap, min(cap, v)), True
             out[j] = v
-        return _result((out[0], out[1], out[2]), breach, nonfinite, pos_l, vel_l, sat)
+        return LimitResult((out[0], out[1], out[2]), breach, nonfinite, tuple(pos_l), tuple(vel_l),  # type: ignore[arg-type]
+                           tuple(sat))  # type: ignore[arg-type]

@@ -19,6 +19,7 @@ the watchdogs, the fault path, the requests and the snapshot.
 """
 from __future__ import annotations
 
+import collections
 import concurrent.futures
 import threading
 import time
@@ -27,15 +28,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from config.schema import spec, to_plain
 from controller import plant_model
 from controller.arm import ArmConfig
 from controller.base import ControlOutput, Reference, TrackingController
 from controller.factory import ControllersConfig, make_controller, make_hold_controller
 from controller.trajectory import Trajectory
-from daemon.activity import Activity, floats3
+from daemon.activity import Activity
 from daemon.clock import Clock, Tick
 from daemon.cycle_timing import CycleTiming
 from daemon.gc_guard import GcGuard
@@ -48,7 +47,7 @@ from daemon.request_queue import PendingRequest, Replies, RequestQueue, resolve
 from daemon.safety import FAULTS, LATCHED, POWERED, Event, SafetyConfig, SafetyMachine, State
 from daemon.sessions import ZERO3, Sessions
 from daemon.telemetry import PHASE_HOLD, Session, TelemetryWriter
-from drivers.base import SAFE_COMMAND, Command, Driver, Feedback, Vec3
+from drivers.base import SAFE_COMMAND, Command, Driver, Feedback, Vec3, floats3
 
 #: At shutdown, how long the loop waits for the telemetry writer [s], and how long close() then
 #: waits for its thread: together well inside the unit's TimeoutStopSec (20 s).
@@ -275,7 +274,7 @@ class ControlLoop:
     def published_run(self) -> bool:
         """``status().run is not None``, without building the snapshot (cheap: the simulation
         asks it after every cycle)."""
-        return self._published[_PUB_RUN] is not None
+        return self._published.run is not None
 
     def request_shutdown(self) -> None:
         """Thread-safe: controlled stop, outputs zero, telemetry flushed, then :meth:`run` returns."""
@@ -568,41 +567,37 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ publish
     def _publish(self, out: ControlOutput | None, now: float) -> None:
-        """Publish the status of this cycle: its values, copied, as one tuple assigned at once.
+        """Publish the status of this cycle: its values, copied, in one tuple assigned at once.
         The :class:`StatusSnapshot` is built from it when someone reads it (:meth:`status`):
         most cycles nobody does (the server and the service's watcher read at their own pace)."""
         m = self._measured
-        self._published = (
+        self._published = _Published(
             self._machine.state, self._cycle, self.clock.now() if self._opened else 0.0,
-            tuple(m.homed), tuple(self._machine.faults), _copy(m.q), _copy(m.qd),
-            None if out is None else _copy(out.e), None if out is None else _copy(out.s), self._u_written,
+            tuple(m.homed), tuple(self._machine.faults), floats3(m.q), floats3(m.qd),
+            ZERO3 if out is None else floats3(out.e), ZERO3 if out is None else floats3(out.s), self._u_written,
             self._timing.stats, self._sessions.run_parts(self._activity.progress(now)), self._sessions.last_result(),
             tuple(m.unhomed_why))
 
     def _initial_status(self) -> None:
-        self._published: tuple = ()
         self._status_lock = threading.Lock()    # status() only: the cycle never waits on it
-        self._status_cache: tuple[tuple, StatusSnapshot] | None = None
+        self._status_cache: tuple[_Published, StatusSnapshot] | None = None
         self._publish(None, 0.0)
 
 
-def _copy(v: Any) -> Any:
-    """A copy of a vector that nothing else changes (an ndarray's values as Python floats)."""
-    return v.tolist() if v.__class__ is np.ndarray else tuple(v)
+#: One cycle's status values, copies that nothing changes after the cycle publishes them: the
+#: fields of StatusSnapshot before the status turns them into its own types (``run`` as
+#: RunInfo's fields, ``unhomed_why`` per joint), without ``driver``.
+_Published = collections.namedtuple(
+    "_Published", "state cycle time_s homed faults q qd e s u loop run last_result unhomed_why")
 
 
-#: Index of the run in :meth:`ControlLoop._publish`'s tuple.
-_PUB_RUN = 11
-
-
-def _status_of(pub: tuple, driver: str) -> StatusSnapshot:
+def _status_of(pub: _Published, driver: str) -> StatusSnapshot:
     """The snapshot of one :meth:`ControlLoop._publish` tuple."""
-    state, cycle, time_s, homed, faults, q, qd, e, s, u, stats, run, last_result, unhomed_why = pub
-    return StatusSnapshot.of(
-        state=state.name, cycle=cycle, time_s=time_s, homed=homed, faults=faults,
-        q=floats3(q), qd=floats3(qd), e=ZERO3 if e is None else floats3(e), s=ZERO3 if s is None else floats3(s),
-        u=u, loop=stats, run=None if run is None else RunInfo(*run), last_result=last_result, driver=driver,
-        unhomed_why=tuple(unhomed_reasons(unhomed_why, homed)))
+    return StatusSnapshot(
+        state=pub.state.name, cycle=pub.cycle, time_s=pub.time_s, homed=pub.homed, faults=pub.faults,
+        q=pub.q, qd=pub.qd, e=pub.e, s=pub.s, u=pub.u, loop=pub.loop,
+        run=None if pub.run is None else RunInfo(*pub.run), last_result=pub.last_result, driver=driver,
+        unhomed_why=tuple(unhomed_reasons(pub.unhomed_why, pub.homed)))
 
 
 def _guarded(step: Callable[..., object], *args: Any) -> bool:

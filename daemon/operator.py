@@ -10,7 +10,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from controller.trajectory import Trajectory
@@ -158,21 +158,6 @@ class StatusSnapshot:
     driver: str = ""
     unhomed_why: tuple[str, ...] = ()   # why joints lost their zero (outage, device reboot, a fault)
 
-    @classmethod
-    def of(cls, **fields: Any) -> "StatusSnapshot":
-        """``StatusSnapshot(**fields)`` with every field given, built without the frozen
-        dataclass's one ``object.__setattr__`` per field: the loop publishes one every cycle.
-
-        Raises:
-            TypeError: a field is missing or unknown (as the constructor would).
-        """
-        if fields.keys() != _SNAPSHOT_FIELDS:
-            raise TypeError(f"StatusSnapshot.of needs exactly the fields {sorted(_SNAPSHOT_FIELDS)}, "
-                            f"got {sorted(fields)}")
-        snap = object.__new__(cls)
-        snap.__dict__.update(fields)
-        return snap
-
     def to_dict(self) -> dict[str, Any]:
         def clean(v: Vec3) -> list[float | None]:
             return [float(x) if math.isfinite(x) else None for x in v]
@@ -188,4 +173,3 @@ class StatusSnapshot:
         }
 
 
-_SNAPSHOT_FIELDS = frozenset(f.name for f in fields(StatusSnapshot))
