@@ -32,9 +32,9 @@ import numpy as np
 
 from config.schema import spec
 from controller.base import ControlOutput, ControllerDiverged, Reference, TrackingController
-from controller.pd import TrackingGains, Vec3, gains_arrays, law_inputs, law_terms, require_finite, to_u_scale
+from controller import pd, plant_model
 from controller.jit import kernel
-from controller import plant_model
+from controller.pd import TrackingGains, Vec3, gains_arrays, law_inputs, law_terms, require_finite, to_u_scale
 from controller.plant_model import PlantParams, _inverse_mass_bias, _mass_at
 from controller.rvfl import RVFLNet
 
@@ -198,9 +198,9 @@ def _dhp_step(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: 
     :func:`controller.pd.law_inputs`; phi, sigma, b: the supervisory term.  Returns the internal
     iterations run.  Nothing is checked here: the caller checks finiteness and the weight bound.
     Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md 2.4, eq. 8)."""
-    terms = np.empty((5, 3))
+    terms = np.empty((5, 3))                    # rows pd.ROW_E ... pd.ROW_U_D
     law_terms(c, x, lam, kd, h, terms)
-    s = terms[ROW_S - ROW_E].copy()
+    s = terms[pd.ROW_S].copy()
     m_inv_b = _inverse_mass_bias(c, x[0, 1], x[0, 2], x[1, 0], x[1, 1], x[1, 2])
     y_f = np.empty(3)
     u_s = np.empty(3)
@@ -210,7 +210,7 @@ def _dhp_step(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: 
     for j in range(3):
         y_f[j] = h * m_inv_b[j]
         out[ROW_ACTIVE, j] = active[j]
-        x_a[j, 0], x_a[j, 1], x_a[j, 2], x_a[j, 3] = 1.0, s[j], terms[0, j], terms[1, j]
+        x_a[j, 0], x_a[j, 1], x_a[j, 2], x_a[j, 3] = 1.0, s[j], terms[pd.ROW_E, j], terms[pd.ROW_E2, j]
         x_a[j, 4], x_a[j, 5], x_a[j, 6], x_a[j, 7] = x[2, j], x[3, j], x[0, j], x[1, j]
     loop_out = np.empty((5, 3))
     iterations = _internal_loop(s, y_f, u_s, x_a, d_a, c0, c1, wa, wc, joint, gamma, k_a, k_c, stop_a, stop_c,
@@ -221,9 +221,9 @@ def _dhp_step(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: 
     for j in range(3):
         out[ROW_U_A, j] = big_a[j]
         out[ROW_U_S, j] = big_s[j]
-        for r in range(5):
-            out[ROW_E + r, j] = terms[r, j]
-        out[ROW_U, j] = big_a[j] + terms[3, j] + big_s[j] + terms[4, j]    # U_A + U_PD + U_S + U_D
+        out[ROW_E, j], out[ROW_E2, j], out[ROW_S, j] = terms[pd.ROW_E, j], terms[pd.ROW_E2, j], s[j]
+        out[ROW_U_PD, j], out[ROW_U_D, j] = terms[pd.ROW_U_PD, j], terms[pd.ROW_U_D, j]
+        out[ROW_U, j] = big_a[j] + terms[pd.ROW_U_PD, j] + big_s[j] + terms[pd.ROW_U_D, j]   # U_A + U_PD + U_S + U_D
         out[ROW_E_A, j] = loop_out[1, j]
         out[ROW_E_C, j] = loop_out[2, j]
         out[ROW_NORM_A, j] = loop_out[3, j]

@@ -20,6 +20,7 @@ Old directories are not removed (a few hundred kB each).
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import tempfile
@@ -71,12 +72,10 @@ def kernel(signature: str) -> Callable[[F], F]:
     """
     def wrap(fn: F) -> F:
         if CACHE_DIR is not None:
-            try:
+            # numba raises RuntimeError("cannot cache function ...") when no cache location works
+            # after all: then compile without a cache, below.
+            with contextlib.suppress(RuntimeError):
                 return numba.njit(signature, cache=True)(fn)  # type: ignore[no-any-return]
-            except RuntimeError:
-                # numba raises RuntimeError("cannot cache function ...") when no cache location
-                # works after all: compile without a cache.
-                pass
         return numba.njit(signature, cache=False)(fn)  # type: ignore[no-any-return]
     return wrap
 

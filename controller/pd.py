@@ -96,8 +96,9 @@ def law_inputs(q: Sequence[float], qd: Sequence[float], ref: Reference, h: float
         x = None
     if (x is None or x.shape != (5, 3) or not math.isfinite(x.sum())
             or not (type(h) is float and math.isfinite(h) and h > 0.0)):
-        x = np.array(step_inputs(q, qd, ref, h), dtype=np.float64)  # raises, naming what is wrong ...
-        h = float(h)                                                # ... or it was an int h, or big values
+        # step_inputs raises, naming what is wrong; if it does not, h was an int or the values
+        # are so large that their sum overflows.
+        x = np.array(step_inputs(q, qd, ref, h), dtype=np.float64)
         if not math.isfinite(x.sum()):
             raise ControllerDiverged("input magnitudes", float("inf"))
     return x
