@@ -239,16 +239,17 @@ class Ctl:
 
     def simulate(self) -> int:
         from config.loader import load_service_config, load_trajectory
-        from daemon.simulate import run_scenario
+        from daemon.simulate import deployment_plant, run_scenario
 
         try:
             cfg = load_service_config(self.args.config)
             traj = load_trajectory(self.args.scenario, arm=cfg.arm)
+            plant = deployment_plant(cfg.driver, cfg.driver_options, self.args.plant)
         except (ConfigError, ValueError) as exc:
             print(f"scorbotctl: simulate: {exc}", file=self.err)
             return EXIT_USAGE
         result = run_scenario(traj, self.args.controller, arm=cfg.arm, controllers=cfg.controllers,
-                              seed=self.args.seed, realism=self.args.realism,
+                              seed=self.args.seed, realism=self.args.realism, plant=plant,
                               run_root=Path(self.args.report) / "runs" if self.args.report else None)
         if self.args.report:
             from daemon import report
@@ -257,11 +258,12 @@ class Ctl:
                                 geometry=cfg.arm.geometry, title=f"simulated {self.args.scenario}")
         if self.args.json:
             print(json.dumps({"scenario": self.args.scenario, "controller": self.args.controller,
-                              "seed": self.args.seed, "steps": result.steps, "sim_time_s": result.sim_time_s,
+                              "seed": self.args.seed, "plant": plant.name, "steps": result.steps, "sim_time_s": result.sim_time_s,
                               "wall_s": result.wall_s, "metrics": cli_format.metrics_json(result.indices)}),
                   file=self.out)
         else:
-            print(f"simulated {self.args.scenario} with {self.args.controller}: {result.steps} steps, "
+            print(f"simulated {self.args.scenario} with {self.args.controller} on the {plant.name} plant: "
+                  f"{result.steps} steps, "
                   f"{result.sim_time_s:.2f} s simulated in {result.wall_s:.2f} s", file=self.out)
             print(format_comparison(result.indices, self.args.controller), file=self.out)
         return EXIT_OK
@@ -337,6 +339,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--controller", choices=protocol.CONTROLLERS, default="dhp")
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--realism", action="store_true", help="sensor noise, estimated velocity, delay, wrong model")
+    sim.add_argument("--plant", default=None,   # checked by daemon.simulate (no numba import at parse time)
+                     help="the simulated arm's plant: nominal, h1 or rigid-body (controller/plants.py; default: "
+                          "the deployment's loopback sim.plant, else nominal); the controllers keep their model")
     sim.add_argument("--report", help="folder for the run and its figures")
     sim.add_argument("--config", help="deployment file for the arm and controllers (default: loopback)")
     return p

@@ -27,13 +27,14 @@ import numpy as np
 from controller.arm import ArmConfig
 from controller.factory import ControllersConfig
 from controller.indices import QualityIndices, quality_indices
+from controller.plants import PLANT_NAMES, PlantOptions
 from controller.trajectory import Trajectory
 from daemon.clock import SimClock
 from daemon.loop import ControlLoop, LoopConfig
 from daemon.operator import OperatorRequest
 from daemon.safety import SafetyConfig, State
 from daemon.telemetry import PHASE_TRAJECTORY
-from drivers.loopback import LoopbackDriver, LoopbackOptions
+from drivers.loopback import LoopbackDriver, LoopbackOptions, build_options
 from drivers.sim_arm import SimArmOptions
 
 
@@ -78,11 +79,42 @@ class ScenarioResult:
     end_reason: str
 
 
+def plant_options(plant: str | PlantOptions | None) -> PlantOptions:
+    """``plant`` as :class:`~controller.plants.PlantOptions` (a name: its default settings;
+    None: the nominal plant).
+
+    Raises:
+        ValueError: an unknown plant name, naming the known ones.
+    """
+    if plant is None:
+        return PlantOptions()
+    if isinstance(plant, PlantOptions):
+        return plant
+    if plant not in PLANT_NAMES:
+        raise ValueError(f"unknown plant {plant!r}; known plants: {', '.join(PLANT_NAMES)}")
+    return PlantOptions(name=plant)  # type: ignore[arg-type]
+
+
+def deployment_plant(driver: str, driver_options: Any, name: str | None = None) -> PlantOptions:
+    """The plant of a deployment's simulated arm: its loopback options' ``sim.plant`` (any other
+    driver: the defaults), renamed to ``name`` when given (``scorbotctl simulate --plant``).
+
+    Raises:
+        ValueError: an unknown plant name, or options the loopback driver rejects.
+    """
+    base = build_options(driver_options).sim.plant if driver == "loopback" else PlantOptions()
+    if name is None:
+        return base
+    return dataclasses.replace(base, name=plant_options(name).name)
+
+
 def scenario_driver(trajectory: Trajectory, arm: ArmConfig, *, seed: int, realism: bool,
-                    clock: SimClock) -> LoopbackDriver:
-    """The loopback driver of a scenario: absolute encoders at the trajectory's start pose."""
+                    clock: SimClock, plant: str | PlantOptions | None = None) -> LoopbackDriver:
+    """The loopback driver of a scenario: absolute encoders at the trajectory's start pose, the
+    simulated arm's plant ``plant`` (see :func:`plant_options`)."""
     sim = SimArmOptions(initial_q_rad=tuple(float(v) for v in trajectory.start_q), absolute_encoders=True,  # type: ignore[arg-type]
-                        noise_counts=REALISM.noise_counts if realism else 0.0, seed=seed)
+                        noise_counts=REALISM.noise_counts if realism else 0.0, seed=seed,
+                        plant=plant_options(plant))
     options = LoopbackOptions(sim=sim, report_velocity=REALISM.report_velocity if realism else True,
                               actuator_delay_cycles=REALISM.actuator_delay_cycles if realism else 0)
     return LoopbackDriver(arm, options, clock.now)
@@ -91,11 +123,14 @@ def scenario_driver(trajectory: Trajectory, arm: ArmConfig, *, seed: int, realis
 def run_scenario(trajectory: Trajectory, controller: str, *, arm: ArmConfig, controllers: ControllersConfig,
                  seed: int = 0, realism: bool = False, run_root: Path | None = None,
                  loop: LoopConfig | None = None, safety: SafetyConfig | None = None,
-                 config_snapshot: dict[str, Any] | None = None) -> ScenarioResult:
-    """Run ``trajectory`` with ``controller`` through the control loop on the simulated clock.
+                 config_snapshot: dict[str, Any] | None = None,
+                 plant: str | PlantOptions | None = None) -> ScenarioResult:
+    """Run ``trajectory`` with ``controller`` through the control loop on the simulated clock,
+    the simulated arm being ``plant`` (a name of :data:`~controller.plants.PLANT_NAMES` or its
+    options; None: ``nominal``, the controllers' model).
 
     Raises:
-        ValueError: an unknown controller name (from the controller factory).
+        ValueError: an unknown controller or plant name.
         ScenarioError: the loop refused the run or the run ended before the trajectory did
             (a fault, named with its cause).
     """
@@ -106,7 +141,7 @@ def run_scenario(trajectory: Trajectory, controller: str, *, arm: ArmConfig, con
                                        controller_delay_cycles=REALISM.controller_delay_cycles)
     safety = safety or SafetyConfig()
     clock = SimClock(loop_cfg.period_s)
-    driver = scenario_driver(trajectory, arm, seed=seed, realism=realism, clock=clock)
+    driver = scenario_driver(trajectory, arm, seed=seed, realism=realism, clock=clock, plant=plant)
     cl = ControlLoop(arm=arm, driver=driver, controllers=controllers, loop=loop_cfg, safety=safety, clock=clock,
                      run_root=run_root, config_snapshot=config_snapshot, keep_telemetry=True)
     wall0 = time.perf_counter()
@@ -147,4 +182,5 @@ def run_scenario(trajectory: Trajectory, controller: str, *, arm: ArmConfig, con
                           session.run_dir, data, reason)
 
 
-__all__ = ["REALISM", "Realism", "ScenarioError", "ScenarioResult", "run_scenario", "scenario_driver", "State"]
+__all__ = ["REALISM", "Realism", "ScenarioError", "ScenarioResult", "deployment_plant", "plant_options", "run_scenario", "scenario_driver",
+           "State"]

@@ -35,7 +35,8 @@ import numpy as np
 from config.schema import spec
 from controller import plant_model
 from controller.arm import ArmConfig
-from controller.plant_model import PlantParams
+from controller.plant_model import Plant
+from controller.plants import PlantOptions, plant_pair
 from drivers.base import clamp_finite
 
 Vec3 = tuple[float, float, float]
@@ -69,6 +70,9 @@ class SimArmOptions:
     overcurrent_u: float = spec(0.6, gt=0.0, le=1.0,
                                 doc="|u| above this on a stalled joint (locked rotor or end stop) ...")
     overcurrent_after_s: float = spec(0.3, gt=0.0, le=60.0, doc="... for this long latches 'overcurrent'")
+    plant: PlantOptions = field(default_factory=PlantOptions,
+                                metadata={"doc": "the arm's own plant, apart from the controllers' model "
+                                                 "(controller/plants.py)"})
 
     @property
     def step_s(self) -> float:
@@ -172,19 +176,20 @@ class SimArm:
     Args:
         arm: geometry, end stops, encoders (counts per rad, direction) and home switches.
         options: simulation and device options.
-        plant: the true plant parameters; default the nominal ones of ``arm.plant_variant``.
-        load: the parameters while the payload is carried; default
-            ``plant_model.load_params(arm.plant_variant)``.
+        plant: the true plant; default the one ``options.plant`` names (``nominal``: the nominal
+            parameters of ``arm.plant_variant``).
+        load: the plant while the payload is carried; default the load set of ``options.plant``.
         t0_s: the device time at power-up [s].
     """
 
     def __init__(self, arm: ArmConfig, options: SimArmOptions = SimArmOptions(),
-                 plant: PlantParams | None = None, load: PlantParams | None = None,
+                 plant: Plant | None = None, load: Plant | None = None,
                  t0_s: float = 0.0) -> None:
         self.arm = arm
         self.options = options
-        self._plant = plant or plant_model.nominal_params(arm.plant_variant)
-        self._load = load or plant_model.load_params(arm.plant_variant)
+        default_plant, default_load = plant_pair(options.plant, arm.plant_variant)
+        self._plant = plant or default_plant
+        self._load = load or default_load
         self._params = self._plant
         self._payload = False
         self._lock = threading.RLock()
@@ -268,8 +273,8 @@ class SimArm:
         return self._payload
 
     @property
-    def params(self) -> PlantParams:
-        """The plant parameters in force (nominal or load)."""
+    def params(self) -> Plant:
+        """The plant in force (without or with the load)."""
         return self._params
 
     @property

@@ -190,12 +190,18 @@ def test_fuzzed_socket_input_leaves_the_daemon_and_its_loop_running(daemon: Daem
 
 
 def test_simulate_json_has_exactly_the_documented_keys() -> None:
-    code, out, err = ctl(None, "simulate", "--scenario", "paper", "--controller", "pd", "--json")
+    code, out, err = ctl(None, "simulate", "--scenario", "paper", "--controller", "pd", "--plant", "h1", "--json")
     assert code == 0, err
     data = json.loads(out)
-    assert set(data) == {"scenario", "controller", "seed", "steps", "sim_time_s", "wall_s", "metrics"}
+    assert set(data) == {"scenario", "controller", "seed", "plant", "steps", "sim_time_s", "wall_s", "metrics"}
+    assert data["plant"] == "h1"
     assert set(data["metrics"]) == {"e_max", "e_rmse", "s_max", "s_rmse"}
     assert all(len(v) == 3 for v in data["metrics"].values())
+
+
+def test_simulate_names_an_unknown_plant() -> None:
+    code, _, err = ctl(None, "simulate", "--plant", "h3")
+    assert code == 2 and "'h3'" in err and "rigid-body" in err
 
 
 def test_a_killed_daemon_gives_exit_2_with_a_clear_message(tmp_path: Path) -> None:

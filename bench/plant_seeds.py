@@ -1,0 +1,159 @@
+"""Each controller's quality indices over seeds, on the nominal plant, with ``--realism`` and on the
+plants that are not the model (controller/plants.py).  Prints one JSON object.
+
+    .venv/bin/python bench/plant_seeds.py [--seeds 0-9] [--controllers pd mnn dhp]
+        [--settings nominal realism h1 rigid-body] [--jobs 2] [--set dhp.n_neurons=12 ...]
+    .venv/bin/python bench/plant_seeds.py --fit
+
+Every run is ``daemon.simulate.run_scenario`` on the article's scenario (the daemon's own loop on
+the simulated clock).  Per setting and controller: the median, min and max over the seeds of each
+index per joint (e_max, e_rmse [rad], s_max, s_rmse [rad/s]), the error at the first trajectory
+sample (max over seeds, per joint [rad]), and, for DHP, per seed whether every index is at or
+below Table 1's DHP value.  ``--set KEY=VALUE`` overrides a controller setting for every run
+(a YAML value; e.g. ``dhp.n_neurons=12``), to measure a variant over the same seeds.
+
+``--fit`` prints instead the least-squares fit of the rigid-body arm's drive constants to the
+article's H2 model (docs/plant-model.md): the numbers ``config/drivers/loopback.yaml`` ships.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
+
+SETTINGS = ("nominal", "realism", "h1", "rigid-body")
+INDICES = ("e_max", "e_rmse", "s_max", "s_rmse")
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``0-9`` or ``0,3,5``."""
+    if "-" in text:
+        lo, hi = text.split("-", 1)
+        return list(range(int(lo), int(hi) + 1))
+    return [int(v) for v in text.split(",")]
+
+
+def controllers_with(overrides: list[str]) -> Any:
+    """The shipped controllers' settings with ``KEY=VALUE`` overrides merged in."""
+    from config.loader import load_service_config
+    from config.schema import build, to_plain
+    from controller.factory import ControllersConfig
+
+    plain = to_plain(load_service_config(None).controllers)
+    for item in overrides:
+        key, _, value = item.partition("=")
+        node = plain
+        *path, last = key.split(".")
+        for part in path:
+            node = node[part]
+        node[last] = yaml.safe_load(value)
+    return build(ControllersConfig, plain, source="--set")
+
+
+def one_run(job: tuple[str, str, int, list[str]]) -> dict[str, Any]:
+    """One scenario: (setting, controller, seed, overrides) -> indices and first-sample error."""
+    from config.loader import load_service_config, load_trajectory
+    from daemon.simulate import run_scenario
+    from daemon.telemetry import PHASE_TRAJECTORY
+
+    setting, controller, seed, overrides = job
+    cfg = load_service_config(None)
+    traj = load_trajectory("paper", arm=cfg.arm)
+    realism = setting == "realism"
+    plant = None if setting in ("nominal", "realism") else setting
+    result = run_scenario(traj, controller, arm=cfg.arm, controllers=controllers_with(overrides), seed=seed,
+                          realism=realism, plant=plant)
+    sel = result.data["phase"] == PHASE_TRAJECTORY
+    ix = result.indices.as_dict()
+    return {"setting": setting, "controller": controller, "seed": seed,
+            "indices": {k: [float(v) for v in ix[k]] for k in INDICES},
+            "e_first_rad": [float(v) for v in result.data["e"][sel][0]]}
+
+
+def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Median and range per index and joint, the worst first-sample error, Table 1 checks for DHP."""
+    from controller.indices import TABLE1
+
+    out: dict[str, Any] = {}
+    for setting in dict.fromkeys(r["setting"] for r in runs):
+        out[setting] = {}
+        for controller in dict.fromkeys(r["controller"] for r in runs if r["setting"] == setting):
+            rs = sorted((r for r in runs if r["setting"] == setting and r["controller"] == controller),
+                        key=lambda r: r["seed"])
+            entry: dict[str, Any] = {"seeds": [r["seed"] for r in rs]}
+            for k in INDICES:
+                per_joint = np.array([r["indices"][k] for r in rs])
+                entry[k] = {"median": [float(statistics.median(per_joint[:, j])) for j in range(3)],
+                            "min": per_joint.min(axis=0).tolist(), "max": per_joint.max(axis=0).tolist()}
+            entry["e_first_abs_max_rad"] = np.abs(np.array([r["e_first_rad"] for r in rs])).max(axis=0).tolist()
+            table = TABLE1.get(controller)      # the controller's own column of Table 1
+            if table is not None:
+                entry["median_e_max_at_or_below_table1"] = [
+                    entry["e_max"]["median"][j] <= table.e_max[j] for j in range(3)]
+                entry["seeds_all_12_at_or_below_table1"] = [
+                    r["seed"] for r in rs
+                    if all(r["indices"][k][j] <= getattr(table, k)[j] for k in INDICES for j in range(3))]
+            out[setting][controller] = entry
+    return out
+
+
+def fit_rigid_body() -> dict[str, Any]:
+    """Drive constants that make the rigid-body arm the size of H2 (see docs/plant-model.md)."""
+    from controller import plant_model as pm
+    from controller.rigid_body import RigidBodyArm, rigid_body_coefficients
+
+    links = RigidBodyArm(drive_inertia_kg_m2=(0.0, 0.0, 0.0), torque_per_u_n_m=(1.0, 1.0, 1.0))
+    rb = rigid_body_coefficients(links)
+    h2 = pm.nominal_params()
+    poses = [(0.0, a, b) for a in np.linspace(0.3, 0.9, 7) for b in np.linspace(-1.6, -0.8, 7)]
+    g_rb = np.concatenate([pm.gravity(rb, q)[1:] for q in poses])
+    g_h2 = np.concatenate([pm.gravity(h2, q)[1:] for q in poses])
+    k23 = float(g_rb @ g_h2 / (g_rb @ g_rb))                       # u per N m, joints 2 and 3
+    m_rb = np.array([pm.mass_matrix(rb, q) for q in poses])
+    m_h2 = np.array([pm.mass_matrix(h2, q) for q in poses])
+    a = np.stack([m_rb[:, 0, 0], np.ones(len(poses))], axis=1)     # M11_h2 = k1 M11_rb + k1 J1
+    k1, k1j1 = np.linalg.lstsq(a, m_h2[:, 0, 0], rcond=None)[0]
+    j2 = float(np.mean(m_h2[:, 1, 1] / k23 - m_rb[:, 1, 1]))
+    j3 = float(np.mean(m_h2[:, 2, 2] / k23 - m_rb[:, 2, 2]))
+    return {"drive_inertia_kg_m2": [float(k1j1 / k1), j2, j3],
+            "torque_per_u_n_m": [float(1.0 / k1), 1.0 / k23, 1.0 / k23]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", default="0-9", help="0-9 or 0,3,5")
+    ap.add_argument("--controllers", nargs="+", default=["pd", "mnn", "dhp"])
+    ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=SETTINGS)
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], help="KEY=VALUE controller override")
+    ap.add_argument("--runs", action="store_true", help="also print every run")
+    ap.add_argument("--fit", action="store_true", help="print the rigid-body drive fit instead")
+    args = ap.parse_args(argv)
+    if args.fit:
+        print(json.dumps(fit_rigid_body()))
+        return 0
+    jobs = [(s, c, seed, args.overrides) for s in args.settings for c in args.controllers
+            for seed in parse_seeds(args.seeds)]
+    if args.jobs > 1:
+        with ProcessPoolExecutor(args.jobs) as pool:
+            runs = list(pool.map(one_run, jobs))
+    else:
+        runs = [one_run(j) for j in jobs]
+    out: dict[str, Any] = {"overrides": args.overrides, "summary": summarise(runs)}
+    if args.runs:
+        out["runs"] = runs
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
