@@ -62,7 +62,7 @@ def controllers_with(overrides: list[str]) -> Any:
 def one_run(job: tuple[str, str, int, list[str]]) -> dict[str, Any]:
     """One scenario: (setting, controller, seed, overrides) -> indices and first-sample error."""
     from config.loader import load_service_config, load_trajectory
-    from daemon.simulate import run_scenario
+    from daemon.simulate import ScenarioError, run_scenario
     from daemon.telemetry import PHASE_TRAJECTORY
 
     setting, controller, seed, overrides = job
@@ -70,8 +70,11 @@ def one_run(job: tuple[str, str, int, list[str]]) -> dict[str, Any]:
     traj = load_trajectory("paper", arm=cfg.arm)
     realism = setting == "realism"
     plant = None if setting in ("nominal", "realism") else setting
-    result = run_scenario(traj, controller, arm=cfg.arm, controllers=controllers_with(overrides), seed=seed,
-                          realism=realism, plant=plant)
+    try:
+        result = run_scenario(traj, controller, arm=cfg.arm, controllers=controllers_with(overrides), seed=seed,
+                              realism=realism, plant=plant)
+    except ScenarioError as exc:          # a refused or failed run is a result too
+        return {"setting": setting, "controller": controller, "seed": seed, "error": str(exc)}
     sel = result.data["phase"] == PHASE_TRAJECTORY
     ix = result.indices.as_dict()
     return {"setting": setting, "controller": controller, "seed": seed,
@@ -87,9 +90,13 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     for setting in dict.fromkeys(r["setting"] for r in runs):
         out[setting] = {}
         for controller in dict.fromkeys(r["controller"] for r in runs if r["setting"] == setting):
-            rs = sorted((r for r in runs if r["setting"] == setting and r["controller"] == controller),
-                        key=lambda r: r["seed"])
-            entry: dict[str, Any] = {"seeds": [r["seed"] for r in rs]}
+            mine = [r for r in runs if r["setting"] == setting and r["controller"] == controller]
+            rs = sorted((r for r in mine if "error" not in r), key=lambda r: r["seed"])
+            entry: dict[str, Any] = {"seeds": [r["seed"] for r in rs],
+                                     "failed": {str(r["seed"]): r["error"] for r in mine if "error" in r}}
+            if not rs:
+                out[setting][controller] = entry
+                continue
             for k in INDICES:
                 per_joint = np.array([r["indices"][k] for r in rs])
                 entry[k] = {"median": [float(statistics.median(per_joint[:, j])) for j in range(3)],

@@ -15,9 +15,12 @@ scale [-] (paper-model.md 1.5).  The parts are given *in the u scale* so that th
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from controller.handover import HandOverOffset
 
 
 class ControllerError(ArithmeticError):
@@ -87,6 +90,18 @@ class TrackingController(ABC):
     name: str = ""
     #: Number of networks whose weight norms ``ControlOutput.weight_norms`` reports.
     n_networks: int = 0
+    #: The hand-over offset in force (None: none; :meth:`hand_over` sets it, :meth:`reset` clears it).
+    _offset: HandOverOffset | None = None
+
+    def hand_over(self, u_last: Sequence[float], decay_s: float) -> None:
+        """Make the next step's command continue ``u_last`` [-], the last command of the law that
+        drove the arm until now, through an offset outside the networks that decays with time
+        constant ``decay_s`` [s] (controller/handover.py says what each controller does with it).
+
+        Raises:
+            ValueError: u_last is not three finite values, or decay_s is not positive.
+        """
+        self._offset = HandOverOffset(u_last, decay_s)
 
     @abstractmethod
     def reset(self) -> None:

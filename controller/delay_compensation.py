@@ -23,6 +23,7 @@ reference, so telemetry and the quality indices describe what the arm did, not t
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -69,6 +70,10 @@ class DelayCompensated(TrackingController):
         # [1:] are still in flight and act during the next d periods.
         self._history: deque[np.ndarray] = deque(maxlen=delay_steps + 1)
         self._q_prev: np.ndarray | None = None
+        # A law that integrates (the hold law) integrates the measured errors, reported below.
+        self._integrator = inner if hasattr(inner, "integrate_measured") else None
+        if self._integrator is not None:
+            self._integrator.measured_by_wrapper = True  # type: ignore[attr-defined]
         self.reset()
 
     def reset(self) -> None:
@@ -89,6 +94,11 @@ class DelayCompensated(TrackingController):
                              f"into a {self.delay_steps}-step one")
         self._history.extend([u.copy() for u in other._history])
         self._q_prev = None if other._q_prev is None else other._q_prev.copy()
+
+    def hand_over(self, u_last: Sequence[float], decay_s: float) -> None:
+        """The inner controller continues ``u_last`` (TrackingController.hand_over): on the
+        predicted state, since that is what it acts on."""
+        self.inner.hand_over(u_last, decay_s)
 
     def shift_frame(self, joint: int, shift_rad: float) -> None:
         """The position frame of ``joint`` (0-based) moved by ``shift_rad`` [rad] (the encoder was
@@ -118,6 +128,8 @@ class DelayCompensated(TrackingController):
         out.e = np.asarray(q, dtype=float) - ref.q
         out.e2 = np.asarray(qd, dtype=float) - ref.qd
         out.s = out.e2 + self._lambda * out.e
+        if self._integrator is not None:
+            self._integrator.integrate_measured(np.asarray(q, dtype=float), out.e, out.s, h)
         return out
 
     def weights(self) -> dict[str, np.ndarray]:

@@ -188,11 +188,11 @@ def _internal_loop(s: np.ndarray, y_f: np.ndarray, u_s: np.ndarray, x_a: np.ndar
 
 @kernel("int64(float64[::1], float64[:, ::1], float64[::1], float64[::1], float64, float64, float64, float64[::1], "
         "float64[:, :, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], "
-        "float64, float64, float64, float64, float64, int64, float64[:, ::1])")
+        "float64, float64, float64, float64, float64, int64, float64[::1], float64[:, ::1])")
 def _dhp_step(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: float, phi: float, sigma: float,
               b: np.ndarray, d_a: np.ndarray, c0: np.ndarray, c1: np.ndarray, wa: np.ndarray, wc: np.ndarray,
               joint: np.ndarray, gamma: float, k_a: float, k_c: float, stop_a: float, stop_c: float, l_max: int,
-              out: np.ndarray) -> int:
+              u_o: np.ndarray, out: np.ndarray) -> int:
     """One DHP step (module docstring) into ``out`` (15, 3), rows ``ROW_*``; ``wa``, ``wc`` are
     updated in place.  ``c``: the controller model's coefficients (M^, Y^_f); ``x``: the rows of
     :func:`controller.pd.law_inputs`; phi, sigma, b: the supervisory term.  Returns the internal
@@ -213,7 +213,10 @@ def _dhp_step(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: 
         x_a[j, 0], x_a[j, 1], x_a[j, 2], x_a[j, 3] = 1.0, s[j], terms[pd.ROW_E, j], terms[pd.ROW_E2, j]
         x_a[j, 4], x_a[j, 5], x_a[j, 6], x_a[j, 7] = x[2, j], x[3, j], x[0, j], x[1, j]
     loop_out = np.empty((5, 3))
-    iterations = _internal_loop(s, y_f, u_s, x_a, d_a, c0, c1, wa, wc, joint, gamma, k_a, k_c, stop_a, stop_c,
+    known = np.empty(3)                         # the command's known parts beside u_A: u_S and the offset
+    for j in range(3):
+        known[j] = u_s[j] + u_o[j]
+    iterations = _internal_loop(s, y_f, known, x_a, d_a, c0, c1, wa, wc, joint, gamma, k_a, k_c, stop_a, stop_c,
                                 l_max, loop_out)
     m11, m22, m23, m33 = _mass_at(c, x[0, 1], x[0, 2])
     big_a = to_u_scale(m11, m22, m23, m33, loop_out[0, 0], loop_out[0, 1], loop_out[0, 2], h)
@@ -279,6 +282,7 @@ class DHPController(TrackingController):
     def reset(self) -> None:
         self._wa = np.zeros((3, self.config.n_neurons))
         self._wc = np.zeros((3, self.config.n_neurons))
+        self._offset = None
 
     def weights(self) -> dict[str, np.ndarray]:
         """``actor`` and ``critic`` output weights, each of shape (3, n_neurons) (row j = joint j+1)."""
@@ -320,9 +324,14 @@ class DHPController(TrackingController):
         sup = cfg.supervisory
         wa, wc = self._wa.copy(), self._wc.copy()
         out = np.empty((15, 3))
+        offset, u_o = self._offset_terms(x, float(h))
         iterations = _dhp_step(self.model.coefficient_array, x, self._lambda, self._k_d, float(h), sup.phi,
                                sup.sigma, self._b, self._da_eff, self._c0, self._c1, wa, wc, self._joint, cfg.gamma,
-                               cfg.k_actor, cfg.k_critic, cfg.stop_actor_error, cfg.stop_critic_error, cfg.l_max, out)
+                               cfg.k_actor, cfg.k_critic, cfg.stop_actor_error, cfg.stop_critic_error, cfg.l_max,
+                               u_o, out)
+        if offset is not None:              # outside the networks, reported in U_D (controller/handover.py)
+            out[ROW_U] += offset
+            out[ROW_U_D] += offset
         norms = out[ROW_NORM_A:ROW_NORM_C + 1].ravel().tolist()   # actor joints 1-3, then critic joints 1-3
         if not math.isfinite(out.sum()):
             require_finite("predicted Y_f", out[ROW_Y_F].tolist())
@@ -336,6 +345,20 @@ class DHPController(TrackingController):
                              actor_error=out[ROW_E_A], critic_error=out[ROW_E_C], iterations=iterations,
                              weight_norms=np.array(norms), supervisory_active=out[ROW_ACTIVE] != 0.0)
 
+    def _offset_terms(self, x: np.ndarray, h: float) -> tuple[np.ndarray | None, np.ndarray]:
+        """This step's hand-over offset U_O [-] (None: none) and -h M^-1 U_O, its part of the
+        bracket of (19) that the predictive model needs."""
+        if self._offset is None:
+            return None, _NO_OFFSET
+        pd_part = np.zeros(3)
+        if not self._offset.started:        # the first tracking step: U_PD + U_D fix U_O(0)
+            terms = np.empty((5, 3))
+            law_terms(self.model.coefficient_array, x, self._lambda, self._k_d, h, terms)
+            pd_part = terms[pd.ROW_U_PD] + terms[pd.ROW_U_D]
+        offset = self._offset.take(pd_part, h)
+        m_inv = plant_model.inverse_mass_times(self.model, x[0], offset)
+        return offset, np.array((-h * m_inv[0], -h * m_inv[1], -h * m_inv[2]))
+
     def _check_weights(self, norms: list[float]) -> None:
         if max(norms) <= self.config.weight_bound and math.isfinite(sum(norms)):
             return
@@ -346,6 +369,9 @@ class DHPController(TrackingController):
                 raise ControllerDiverged(who, v)
             if v > self.config.weight_bound:
                 raise ControllerDiverged(who, v, self.config.weight_bound)
+
+
+_NO_OFFSET = np.zeros(3)
 
 
 def _first_calls() -> None:

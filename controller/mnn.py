@@ -157,6 +157,7 @@ class MNNController(TrackingController):
         """Output weights back to zero, hidden weights back to their seeded random draw."""
         self._w = np.zeros((self.config.n_hidden + 1, 3))
         self._v = self._v0.copy()
+        self._offset = None
 
     def weights(self) -> dict[str, np.ndarray]:
         """``output`` W, shape (n_hidden + 1, 3), and ``hidden`` V, shape (16, n_hidden)."""
@@ -175,6 +176,11 @@ class MNNController(TrackingController):
         _mnn_step(x_in, terms, self._scale, self._w, self._v, float(h), cfg.learning_rate_output,
                   cfg.learning_rate_hidden, cfg.e_modification, cfg.robust_gain, cfg.robust_bound, w_next, v_next,
                   out, norms)
+        u_d = terms[ROW_U_D]
+        if self._offset is not None:        # the hand-over offset, outside the network, reported in U_D
+            offset = self._offset.take(terms[ROW_U_PD] + terms[ROW_U_D], float(h))
+            out[ROW_U] += offset
+            u_d = u_d + offset
         require_finite("u", out[ROW_U].tolist())
         for label, value in zip(("output-layer weights", "hidden-layer weights"), norms.tolist()):
             if not math.isfinite(value):
@@ -183,7 +189,7 @@ class MNNController(TrackingController):
                 raise ControllerDiverged(label, value, cfg.weight_bound)
         self._w, self._v = w_next, v_next
         return ControlOutput(u=out[ROW_U], U_A=out[ROW_U_A], U_PD=terms[ROW_U_PD], U_S=out[ROW_U_S],
-                             U_D=terms[ROW_U_D], e=terms[ROW_E], e2=terms[ROW_E2], s=terms[ROW_S],
+                             U_D=u_d, e=terms[ROW_E], e2=terms[ROW_E2], s=terms[ROW_S],
                              weight_norms=norms)
 
 

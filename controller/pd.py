@@ -180,13 +180,18 @@ class PDController(TrackingController):
         self._lambda, self._k_d = gains_arrays(config.gains)
 
     def reset(self) -> None:
-        """Nothing is learned; nothing to forget."""
+        """Nothing is learned; only a hand-over offset is forgotten."""
+        self._offset = None
 
     def step(self, q: np.ndarray, qd: np.ndarray, ref: Reference, h: float) -> ControlOutput:
         x = law_inputs(q, qd, ref, h)
         terms = np.empty((6, 3))
         law_terms(self.model.coefficient_array, x, self._lambda, self._k_d, float(h), terms[1:])
         terms[0] = terms[1 + ROW_U_PD] + terms[1 + ROW_U_D]
+        if self._offset is not None:        # the hand-over offset, reported in U_D (controller/handover.py)
+            offset = self._offset.take(terms[0], float(h))
+            terms[0] += offset
+            terms[1 + ROW_U_D] += offset
         require_finite("u", terms[0].tolist())
         u, e, e2, s, u_pd, u_d = terms
         return ControlOutput(u=u, U_A=zeros3(), U_PD=u_pd, U_S=zeros3(), U_D=u_d, e=e, e2=e2, s=s)

@@ -8,9 +8,11 @@ order, the watchdogs and the fault path; the activity reports faults through the
 ``fault`` callback, which may change the state and call back :meth:`Activity.enter_stopping`.
 
 Which law drives the arm: the hold law (controller/hold.py: the PD law plus the model's gravity,
-with the controller's model) holds and brakes in ENABLED, HOMING, STOPPING and during the
-approach to a trajectory's start; the chosen tracking controller (built fresh, zero weights)
-runs the trajectory itself (phase 2).
+with the controller's model, plus a bounded integrator) holds and brakes in ENABLED, HOMING,
+STOPPING and during the approach to a trajectory's start; the chosen tracking controller (built
+fresh, zero weights) runs the trajectory itself (phase 2).  The integrator is frozen while
+braking.  Tracking begins only once the arm has settled at the start (daemon/settle.py), and the
+tracking controller's first command continues the hold law's last one (controller/handover.py).
 """
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ import numpy as np
 from controller.arm import ArmConfig
 from controller.base import ControlOutput, ControllerError, Reference, TrackingController
 from controller.delay_compensation import DelayCompensated
+from controller.hold import hold_law
 from controller.trajectory import Trajectory, point_to_point
 from daemon.homing import HomingSequence
 from daemon.limits import LimitChain
@@ -28,6 +31,7 @@ from daemon.measurement import Measurement
 from daemon.motion import BrakingProfile, HoldProfile, Profile, reference_at
 from daemon.safety import POWERED, Event, SafetyConfig, SafetyMachine, State
 from daemon.sessions import ZERO3
+from daemon.settle import Settle, SettleRule
 from daemon.telemetry import PHASE_APPROACH, PHASE_HOLD, PHASE_HOMING, PHASE_STOPPING, PHASE_TRAJECTORY
 from drivers.base import Driver, Vec3, floats3
 
@@ -63,6 +67,9 @@ class Activity:
                  end_session: Callable[[str], None]) -> None:
         self.arm, self.safety, self.h = arm, safety, period_s
         self.holder = holder
+        self._hold_law = hold_law(holder)       # its integrator is frozen while braking
+        self._hold_u: np.ndarray = np.zeros(3)  # the hold law's last command (handed over to a tracker)
+        self._settle: SettleRule | None = None
         self._limits, self._measured, self._machine, self._driver = limits, measured, machine, driver
         self._fault, self._driver_fault, self._end_session = fault, driver_fault, end_session
         self.profile: Profile = HoldProfile(np.zeros(3))
@@ -83,13 +90,20 @@ class Activity:
         self.set_profile(HoldProfile(q), now)
         self.phase = PHASE_HOLD
         self.homing = None
+        self._freeze_integrator(False)
 
     def enter_stopping(self, now: float) -> None:
-        """Brake from the measured position and velocity, from ``now`` on."""
+        """Brake from the measured position and velocity, from ``now`` on (the hold law's
+        integrator frozen: it must not learn the braking profile's lag)."""
         self.set_profile(BrakingProfile(self._measured.q, self._measured.qd, self.arm.limits,
                                         self.safety.stop_deceleration_fraction), now)
         self.phase = PHASE_STOPPING
         self.homing = None
+        self._freeze_integrator(True)
+
+    def _freeze_integrator(self, on: bool) -> None:
+        if self._hold_law is not None:
+            self._hold_law.freeze(on)
 
     def set_profile(self, profile: Profile, now: float) -> None:
         self.profile, self.t_profile = profile, now
@@ -104,15 +118,21 @@ class Activity:
     def begin_homing(self, now: float) -> None:
         self.homing = HomingSequence(self.arm, self.safety, self._measured.q, now)
         self.phase = PHASE_HOMING
+        self._freeze_integrator(False)
 
     def begin_run(self, trajectory: Trajectory, tracker: TrackingController, now: float) -> None:
-        """Approach the trajectory's start on the hold law; the tracker takes over there."""
+        """Approach the trajectory's start on the hold law; the tracker takes over there once the
+        arm has settled (daemon/settle.py)."""
         self.trajectory, self.tracker = trajectory, tracker
         approach = point_to_point(self._measured.q, trajectory.start_q, self.arm.limits, name="approach",
                                   speed_fraction=self.safety.approach_speed_fraction, settle_s=0.5)
         self.set_profile(approach, now)
         self.approach_end = now + approach.duration_s
+        sf = self.safety
+        self._settle = SettleRule(sf.start_position_tolerance_rad, sf.start_velocity_tolerance_rad_s,
+                                  sf.start_settled_s, sf.start_settle_timeout_s, self.approach_end)
         self.phase = PHASE_APPROACH
+        self._freeze_integrator(False)
 
     def drop_payload(self) -> None:
         """The payload off (a session ended with it on).  Raises what the driver's call raises."""
@@ -188,7 +208,7 @@ class Activity:
 
         Raises:
             StateChanged: the law changed the state (homing done or failed, the trajectory
-                finished or stale, the stop settled).
+                finished, its start did not settle, the stop settled).
             ControllerError: the law failed; OSError, TimeoutError: a driver call in it failed.
         """
         if state is State.HOMING and self.homing is not None:
@@ -230,17 +250,23 @@ class Activity:
         assert traj is not None and tracker is not None
         if self.phase == PHASE_APPROACH:
             ref = reference_at(self.profile, now - self.t_profile)
-            if now >= self.approach_end:
-                if float(np.max(np.abs(self._measured.q - traj.start_q))) <= self.safety.approach_tolerance_rad:
-                    self.phase = PHASE_TRAJECTORY
-                    self.t_traj0 = now
-                    if isinstance(tracker, DelayCompensated) and isinstance(self.holder, DelayCompensated):
-                        tracker.adopt_history(self.holder)   # the hold law's commands are in flight
-                elif now - self.approach_end > self.safety.stale_trajectory_timeout_s:
-                    self.stop("stale_trajectory", now)
-                    raise StateChanged()
+            assert self._settle is not None
+            verdict = self._settle.update(now, self._measured.q - traj.start_q, self._measured.qd)
+            if verdict.state is Settle.SETTLED:
+                self.phase = PHASE_TRAJECTORY
+                self.t_traj0 = now
+                if isinstance(tracker, DelayCompensated) and isinstance(self.holder, DelayCompensated):
+                    tracker.adopt_history(self.holder)   # the hold law's commands are in flight
+                hold = self._hold_law
+                if hold is not None:                     # bumpless: continue the hold law's last command
+                    tracker.hand_over(self._hold_u, hold.handover.decay_s)
+            elif verdict.state is Settle.TIMED_OUT:
+                self.stop(f"not_settled: {verdict.reason}", now)
+                raise StateChanged()
             if self.phase == PHASE_APPROACH:
-                return ref, self.holder.step(self._measured.q, self._measured.qd, ref, self.h)
+                out = self.holder.step(self._measured.q, self._measured.qd, ref, self.h)
+                self._hold_u = out.u
+                return ref, out
         t = now - self.t_traj0
         if t > traj.duration_s + 1e-9:
             self.stop("finished", now)

@@ -22,7 +22,7 @@ Rules (enforced here, tested by hypothesis over random event sequences):
   profile and then powers off (a second, different category-1 fault while stopping powers off at
   once; a repeat of a soft-limit breach or of overruns being braked for is not a new fault, any
   other repeat means the braking law itself failed: "controlled stop failed", power off);
-  category 2 (operator stop, finished or stale trajectory) stops and keeps holding.
+  category 2 (operator stop, finished trajectory, a start that did not settle) stops and keeps holding.
 
 See docs/safety.md for the table in prose and every fault with its category.
 """
@@ -74,7 +74,7 @@ class Event(enum.Enum):
     ESTOP = "estop"            # operator or e-stop input
     FAULT0 = "fault0"          # category-0 fault detected
     FAULT1 = "fault1"          # category-1 fault detected
-    STOP2 = "stop2"            # category-2 stop: trajectory finished or stale
+    STOP2 = "stop2"            # category-2 stop: trajectory finished, or its start did not settle
     STOPPED = "stopped"        # the braking profile has ended (the loop reports it)
     HOMING_DONE = "homing_done"
 
@@ -198,11 +198,14 @@ class SafetyConfig:
                                           doc="a homed joint's switch may close only this close to its expected span")
     approach_speed_fraction: float = spec(0.3, gt=0.0, le=1.0,
                                           doc="approach move to the trajectory start: fraction of v_max and a_max")
-    approach_tolerance_rad: float = spec(0.15, gt=0.0, le=1.0,
-                                         doc="the arm must be this close to the start when tracking begins")
-    stale_trajectory_timeout_s: float = spec(2.0, gt=0.0, le=60.0,
-                                             doc="after the approach's planned end, the arm may stay away from the start this "
-                                                 "long before the run's reference counts as stale (category-2 stop)")
+    start_position_tolerance_rad: float = spec(0.0008, gt=0.0, le=0.2,
+                                               doc="settled start: every joint this close to the trajectory's start ...")
+    start_velocity_tolerance_rad_s: float = spec(0.05, gt=0.0, le=1.0,
+                                                 doc="... and no faster than this (above the noise of differenced counts) ...")
+    start_settled_s: float = spec(0.1, ge=0.0, le=10.0, doc="... without a break for this long before tracking begins")
+    start_settle_timeout_s: float = spec(10.0, gt=0.0, le=120.0,
+                                         doc="after the approach's planned end, the time the arm has to settle; "
+                                             "then the run is refused with the reason (category-2 stop)")
     homing_accel_rad_s2: float = spec(0.5, gt=0.0, le=10.0, doc="acceleration of the homing velocity ramps")
     homing_backoff_max_rad: float = spec(0.2, gt=0.0, le=1.0,
                                          doc="back-off travel (and travel off a switch closed at start) after which homing fails")

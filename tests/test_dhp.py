@@ -17,8 +17,10 @@ H = 0.01
 MODEL = pm.nominal_params()
 
 
-def reference_step(ctrl: DHPController, q, qd, ref: Reference, h: float):
-    """Section 3.5 literally: full weight vectors, every update written out, numpy throughout."""
+def reference_step(ctrl: DHPController, q, qd, ref: Reference, h: float, u_offset=None):
+    """Section 3.5 literally: full weight vectors, every update written out, numpy throughout.
+    ``u_offset``: a hand-over offset U_O [-] (controller/handover.py), a known part of the command
+    that the predictive model counts as -h M^-1 U_O in the bracket."""
     cfg = ctrl.config
     actors, critics = ctrl.networks()
     lam = np.array(cfg.gains.lambda_)
@@ -32,6 +34,8 @@ def reference_step(ctrl: DHPController, q, qd, ref: Reference, h: float):
     y_d = h * (ref.qdd - lam * e2)
     sup = cfg.supervisory
     u_s = np.where(np.abs(s) >= sup.phi, (np.array(sup.b) + sup.sigma) * np.sign(s), 0.0)
+    offset = np.zeros(3) if u_offset is None else np.asarray(u_offset, dtype=float)
+    u_o = -h * np.linalg.solve(m, offset)
     s_a = np.array([actors[j].hidden([1, s[j], e[j], e2[j], ref.q[j], ref.qd[j], q[j], qd[j]]) for j in range(3)])
     s_c = np.array([critics[j].hidden([1, s[j]]) for j in range(3)])
     w_a = np.array([a.output_weights for a in actors])
@@ -41,7 +45,7 @@ def reference_step(ctrl: DHPController, q, qd, ref: Reference, h: float):
     r = np.array(cfg.r)
     for it in range(cfg.l_max):
         u_a = (w_a * s_a).sum(axis=1)
-        s1 = (1 - kd) * s - y_f - u_a - u_s
+        s1 = (1 - kd) * s - y_f - u_a - u_s - u_o
         lam1 = np.array([w_c[j] @ critics[j].hidden([1, s1[j]]) for j in range(3)])
         e_a = -cfg.gamma * lam1
         w_a_next = w_a - e_a[:, None] * g_a * s_a - cfg.k_actor * g_a * w_a
@@ -52,7 +56,7 @@ def reference_step(ctrl: DHPController, q, qd, ref: Reference, h: float):
         if np.all(np.abs(e_a) < cfg.stop_actor_error) and np.all(np.abs(e_c) < cfg.stop_critic_error):
             break
     u_a = (w_a * s_a).sum(axis=1)
-    u = -(1 / h) * m @ (u_a + kd * s + u_s - y_d)
+    u = -(1 / h) * m @ (u_a + kd * s + u_s - y_d) + offset
     return u, w_a, w_c, e_a, e_c, it + 1
 
 
@@ -87,6 +91,28 @@ def test_fast_loop_equals_plain_section_3_5(q, qd, q_d, qd_d, qdd_d, seed, l_max
     np.testing.assert_allclose(out.weight_norms, np.concatenate((np.linalg.norm(w_a, axis=1),
                                                                  np.linalg.norm(w_c, axis=1))),
                                rtol=1e-12, atol=1e-150)  # numpy's norm underflows for tiny weights
+
+
+@settings(max_examples=40, deadline=None)
+@given(q=vec_of(angle), qd=vec_of(small), q_d=vec_of(angle), u_last=vec_of(small), seed=st.integers(0, 2**32 - 1),
+       w_scale=st.floats(1e-3, 1.0))
+def test_the_hand_over_offset_enters_the_predictive_model_and_the_command(q, qd, q_d, u_last, seed, w_scale):
+    """With a hand-over, the step equals 3.5 with -h M^-1 U_O beside u_S in the prediction and U_O
+    added to u, U_O(0) = u_last - (U_PD + U_D) (controller/handover.py); the weights stay the nets'."""
+    ctrl = DHPController(DHPConfig(), MODEL, seed)
+    rng = np.random.default_rng(seed)
+    ctrl.set_weights(w_scale * rng.uniform(-1, 1, (3, 8)), w_scale * rng.uniform(-1, 1, (3, 8)))
+    ref = Reference(q_d, np.zeros(3), np.zeros(3))
+    plain = DHPController(DHPConfig(), MODEL, seed).step(q, qd, ref, H)
+    offset = u_last - plain.U_PD - plain.U_D
+    u, w_a, w_c, _, _, iterations = reference_step(ctrl, q, qd, ref, H, u_offset=offset)
+    ctrl.hand_over(u_last, 0.5)
+    out = ctrl.step(q, qd, ref, H)
+    assert out.iterations == iterations
+    np.testing.assert_allclose(out.u, u, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(ctrl.weights()["actor"], w_a, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ctrl.weights()["critic"], w_c, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(out.U_A + out.U_PD + out.U_S + out.U_D, out.u, rtol=1e-12, atol=1e-12)
 
 
 def test_two_iterations_from_zero_weights_by_hand():
