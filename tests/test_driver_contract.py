@@ -15,14 +15,14 @@ import pytest
 from controller.arm import ArmConfig
 from drivers.base import DEVICE_FAULTS, Command, Feedback
 from drivers.registry import create_driver
-from support.rigs import Rig, available_rigs, poll, rig_factory
+from support.rigs import Rig, available_rigs, driver_name, poll, rig_factory, rig_params
 
 ARM = ArmConfig()
 RIG_NAMES = available_rigs()
 PERIOD_S = 0.01
 
 
-@pytest.fixture(params=RIG_NAMES)
+@pytest.fixture(params=rig_params())
 def rig(request: pytest.FixtureRequest, tmp_path):
     factory = rig_factory(request.param)
     r = factory(ARM, tmp_path, request)
@@ -165,12 +165,12 @@ def test_a_dropped_reply_is_a_timeout_error(rig):
 
 
 def test_unknown_option_is_a_value_error_naming_it():
-    for name in RIG_NAMES:
+    for name in {driver_name(rig) for rig in RIG_NAMES}:
         with pytest.raises(ValueError, match="no_such_option"):
             create_driver(name, ARM, {"no_such_option": 1})
 
 
-@pytest.mark.parametrize("name", RIG_NAMES)
+@pytest.mark.parametrize("name", rig_params())
 def test_no_threads_or_fds_left_after_close(name, tmp_path, request):
     def fds() -> int:
         return len(os.listdir("/proc/self/fd"))

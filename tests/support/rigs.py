@@ -65,12 +65,28 @@ class EmulatorRig:
         finally:
             self.emulator.stop()
 
-#: Driver registry name -> module holding ``make_rig``.
+#: Rig name -> module holding ``make_rig``.  A rig's name is its driver's registry name, plus
+#: "@where" when the driver talks to something other than its emulator.
 RIGS: dict[str, str] = {
     "loopback": "support.rig_loopback",
     "scorbot-serial": "support.rig_serial",
     "daq-can": "support.rig_can",
+    "scorbot-serial@firmware": "support.rig_firmware",   # the real firmware in simavr
 }
+#: Marks of the rigs that need more than Python (their tests skip with one reason when absent).
+RIG_MARKS: dict[str, tuple[pytest.MarkDecorator, ...]] = {
+    "scorbot-serial@firmware": (pytest.mark.firmware,),
+}
+
+
+def driver_name(rig: str) -> str:
+    """The registry name of the driver a rig runs."""
+    return rig.partition("@")[0]
+
+
+def rig_params() -> list:
+    """The available rigs as pytest params, each with its marks."""
+    return [pytest.param(name, marks=RIG_MARKS.get(name, ())) for name in available_rigs()]
 
 
 def rig_factory(name: str) -> RigFactory | None:
@@ -86,7 +102,7 @@ def rig_factory(name: str) -> RigFactory | None:
 
 
 def available_rigs() -> list[str]:
-    """Registry names whose rig module exists."""
+    """Names of the rigs whose module exists."""
     return [name for name in RIGS if rig_factory(name) is not None]
 
 
