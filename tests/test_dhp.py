@@ -84,9 +84,17 @@ def test_fast_loop_equals_plain_section_3_5(q, qd, q_d, qd_d, qdd_d, seed, l_max
     np.testing.assert_allclose(out.actor_error, e_a, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(out.critic_error, e_c, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(out.U_A + out.U_PD + out.U_S + out.U_D, out.u, rtol=1e-12, atol=1e-12)
+    # The norms the kernel reports are of its own weights: those agree with numpy's norm of the same
+    # weights to a few ulps (the kernel sums squares in order, numpy's nrm2 scales; n <= 12 terms, so
+    # 1e-13 is ~500 ulps of headroom).  Against the plain reference they can only agree as well as the
+    # weights themselves do (rtol 1e-9 above): comparing them at 1e-12 once failed at 1.24e-12.
+    own = ctrl.weights()
+    np.testing.assert_allclose(out.weight_norms, np.concatenate((np.linalg.norm(own["actor"], axis=1),
+                                                                 np.linalg.norm(own["critic"], axis=1))),
+                               rtol=1e-13, atol=1e-150)  # numpy's norm underflows for tiny weights
     np.testing.assert_allclose(out.weight_norms, np.concatenate((np.linalg.norm(w_a, axis=1),
                                                                  np.linalg.norm(w_c, axis=1))),
-                               rtol=1e-12, atol=1e-150)  # numpy's norm underflows for tiny weights
+                               rtol=1e-9, atol=1e-12)
 
 
 def test_two_iterations_from_zero_weights_by_hand():
