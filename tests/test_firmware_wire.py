@@ -79,20 +79,20 @@ def test_reply_builders_match_the_codec(tool):
 payloads = st.binary(min_size=2, max_size=wire.MAX_PAYLOAD)
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=200)
 @given(payloads)
 def test_any_payload_encodes_to_the_codec_bytes(tool, payload):
     assert tool.ask("frame " + payload.hex()) == wire.encode_frame(payload).hex()
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=200)
 @given(payloads)
 def test_any_codec_frame_decodes_to_its_payload(tool, payload):
     frame = wire.encode_frame(payload)[:-1]
     assert tool.ask("decode " + frame.hex()) == "ok " + payload.hex()
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=200)
 @given(st.integers(0, 255), st.integers(0, 2**32 - 1), st.tuples(*[st.integers(-2**31, 2**31 - 1)] * 3),
        st.integers(0, 255), st.integers(0, 0xFFFF), st.tuples(*[st.integers(-1000, 1000)] * 3))
 def test_any_state_matches_the_codec(tool, seq, time_us, counts, switches, status, duty):
@@ -103,7 +103,7 @@ def test_any_state_matches_the_codec(tool, seq, time_us, counts, switches, statu
 _REASONS = {wire.BadCobs: "bad_cobs", wire.BadCrc: "bad_crc", wire.BadLength: "bad_length"}
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=200)
 @given(st.binary(min_size=1, max_size=80).filter(lambda b: 0 not in b))
 def test_both_sides_reject_the_same_frames_for_the_same_reason(tool, frame):
     try:
@@ -113,7 +113,7 @@ def test_both_sides_reject_the_same_frames_for_the_same_reason(tool, frame):
     assert tool.ask("decode " + frame.hex()) == expected
 
 
-@settings(max_examples=200, deadline=None, derandomize=True)
+@settings(max_examples=200)
 @given(payloads, st.data())
 def test_one_flipped_bit_is_never_accepted(tool, payload, data):
     frame = bytearray(wire.encode_frame(payload)[:-1])
