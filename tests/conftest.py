@@ -30,3 +30,19 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
     place with one reason (a single line in the ``-ra`` summary)."""
     if item.get_closest_marker("firmware") is not None:
         require_firmware()
+
+
+@pytest.fixture(scope="module")
+def service():
+    """The shipped loopback deployment (arm, controllers) for scenario tests."""
+    from config.loader import load_service_config
+
+    return load_service_config()
+
+
+@pytest.fixture(scope="module")
+def trajectory(service):
+    """The article's scenario, config/trajectories/paper.yaml."""
+    from config.loader import load_trajectory
+
+    return load_trajectory("paper", arm=service.arm)

@@ -27,7 +27,8 @@ def rig():
 def _running(rig: DaemonRig, delta: tuple = (0.2, 0.15, -0.15)) -> None:
     assert rig.request("start").ok
     assert rig.request("run", trajectory=short_move(rig, delta), controller="pd").ok
-    rig.cycles(105)     # through the approach (1 s) into the trajectory
+    rig.run_until(lambda: rig.loop.phase == 2, 1500)   # through the approach and the settled start
+    rig.cycles(5)
     assert rig.state is State.RUNNING
 
 

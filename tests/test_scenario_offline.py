@@ -14,19 +14,17 @@ from collections.abc import Mapping
 import numpy as np
 import pytest
 
-from config.loader import load_service_config, load_trajectory
 from controller.indices import INDEX_NAMES, TABLE1, QualityIndices
 from daemon.simulate import ScenarioResult, run_scenario
 from daemon.telemetry import PHASE_TRAJECTORY
 
 ORDERED_INDICES = ("e_max", "s_max")
 #: Why MNN > DHP fails (seed 0, both learners at a third of their stability limits over seeds 0..4;
-#: docs/controllers.md).  s_max2 is the gravity sag of the first trajectory step, before either
-#: learner has a useful weight: 0.039774 for PD and MNN, 0.039780 for DHP (its step-0 learning from
-#: a residual s of 3e-4): a strict order there is not attainable.
-NOMINAL_MNN_DHP = ("MNN <= DHP on e_max2 (0.005142 vs 0.00564), e_max3 (0.002211 vs 0.002631) and s_max2 "
-                   "(0.03977 vs 0.03978, the first step's gravity sag, equal for every zero-weight start)")
-REALISM_MNN_DHP = "MNN <= DHP on e_max2 (0.03728 vs 0.04201) and e_max3 (0.05927 vs 0.06022)"
+#: docs/controllers.md).  Since the bumpless hand-over (controller/handover.py) the first step no
+#: longer sags by the gravity (s_max2 was 0.03977 for both, equal for every zero-weight start), and
+#: MNN > DHP now holds on s_max2 (0.03135 vs 0.02792): what remains is e_max of joints 2 and 3.
+NOMINAL_MNN_DHP = "MNN <= DHP on e_max2 (0.005142 vs 0.005627) and e_max3 (0.002211 vs 0.002657)"
+REALISM_MNN_DHP = "MNN <= DHP on e_max2 (0.03719 vs 0.04196) and e_max3 (0.05925 vs 0.06032)"
 CONTROLLERS = ("pd", "mnn", "dhp")
 
 
@@ -57,16 +55,6 @@ def assert_paper_claims(results: Mapping[str, QualityIndices], *, realism: bool 
     """Assert the article's claims (all of them unless ``claims`` names a subset)."""
     broken = {c: m for c, m in paper_claim_failures(results, realism=realism).items() if c in claims}
     assert not broken, "\n".join(f"{claim}: {'; '.join(msgs)}" for claim, msgs in broken.items())
-
-
-@pytest.fixture(scope="module")
-def service():
-    return load_service_config()
-
-
-@pytest.fixture(scope="module")
-def trajectory(service):
-    return load_trajectory("paper", arm=service.arm)
 
 
 def _runs(service, trajectory, realism: bool) -> dict[str, ScenarioResult]:
