@@ -23,10 +23,14 @@ from controller.arm import Geometry
 from controller.indices import format_comparison
 from daemon import cli_format, protocol
 from daemon.protocol import Reply
+from daemon.run_outcome import cut_short_note, telemetry_problem
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE = 0, 1, 2
 #: Poll period [s] of --wait and watch: a few updates per second is plenty for a person.
 POLL_S = 0.2
+#: Longest wait of ``run --wait`` for the run's final result once the run has ended [s]: the
+#: writer computes it within a cycle or two; longer means a stuck disk, which is then reported.
+FINAL_WAIT_S = 30.0
 #: Safety states in which an activity (homing, a run, its stop) is still going on.
 BUSY_STATES = frozenset({"HOMING", "RUNNING", "STOPPING"})
 
@@ -163,10 +167,34 @@ class Ctl:
         reply = self.client.request("run", {"trajectory": spec_, "controller": self.args.controller})
         if not reply.ok or not self.args.wait:
             return self.finish(reply)
-        final = self.wait_idle(reply_before=before)
+        final = self.wait_final(self.wait_idle(reply_before=before), run_dir=reply.data.get("run_dir"))
         result = final.get("last_result") or {}
         self.emit(result, cli_format.format_result(result) if result else cli_format.format_status(final))
+        if result and not result.get("final"):
+            tel = final.get("telemetry") or {}
+            print(f"scorbotctl: run: the run ended ({result.get('end_reason')}) but its result is not final after "
+                  f"{FINAL_WAIT_S:g} s: the telemetry writer has not computed it "
+                  f"({cli_format.format_telemetry(tel) if tel else 'no telemetry status'})", file=self.err)
+            return EXIT_REFUSED
+        problem = telemetry_problem(result)
+        if problem:
+            print(f"scorbotctl: run: {problem}", file=self.err)
+            return EXIT_REFUSED
         return EXIT_OK if result.get("end_reason") == "finished" else EXIT_REFUSED
+
+    def wait_final(self, status: dict[str, Any], run_dir: str | None) -> dict[str, Any]:
+        """Poll status until the last result is the writer's final one for ``run_dir`` (indices
+        over every record, the telemetry outcome), at most :data:`FINAL_WAIT_S`: never an early
+        read of it.  A daemon without that field (older) is taken as final."""
+        deadline = time.monotonic() + FINAL_WAIT_S
+        while True:
+            result = status.get("last_result") or {}
+            if "final" not in result or (result.get("final") and result.get("run_dir") == run_dir):
+                return status
+            if time.monotonic() > deadline:
+                return status
+            time.sleep(POLL_S)
+            status = self.client.request("status").data or {}
 
     def wait_idle(self, reply_before: Any) -> dict[str, Any]:
         """Poll status (a progress bar on stderr) until nothing is in progress.  An activity counts
@@ -229,12 +257,18 @@ class Ctl:
             print(f"scorbotctl: report: {exc}", file=self.err)
             return EXIT_REFUSED
         text = format_comparison(indices, str(run.header.get("controller", "")))
+        note = cut_short_note(run.result) or (telemetry_problem(run.result) if run.result else None)
+        if run.result is None:
+            note = "unfinished: no result.json (still recording, or its daemon has not restarted since it died)"
+        if note:
+            text = f"{path.name}: {note}\n{text}"
         if self.args.out:
             controller = str(run.header.get("controller", "run"))
             written = report.write_report(Path(self.args.out), {controller: _Recorded(run.data, indices)},
-                                          geometry=_run_geometry(run.header), title=path.name)
+                                          geometry=_run_geometry(run.header),
+                                          title=f"{path.name} ({note})" if note else path.name)
             text += f"\n{len(written)} files written to {self.args.out}"
-        self.emit({"run_dir": str(path), "indices": indices.as_dict()}, text)
+        self.emit({"run_dir": str(path), "indices": indices.as_dict(), "note": note}, text)
         return EXIT_OK
 
     def simulate(self) -> int:

@@ -11,6 +11,7 @@ from collections.abc import Mapping, Sequence
 from typing import Any
 
 from controller.indices import QualityIndices, format_comparison
+from daemon.run_outcome import telemetry_problem
 
 
 def _deg(values: Sequence[float | None] | None) -> str:
@@ -49,12 +50,23 @@ def format_status(status: Mapping[str, Any]) -> str:
         joint = f", joint {f['joint']}" if f.get("joint") else ""
         lines.append(f"FAULT      {f.get('kind')}{joint} (category {f.get('category')}, t = {f.get('time_s', 0):.2f} s):"
                      f" {f.get('cause')}")
+    tel = status.get("telemetry")
+    if tel:
+        lines.append(f"telemetry  {format_telemetry(tel)}")
     loop = status.get("loop") or {}
     if loop:
         lines.append(f"loop       lateness p50 {1e3 * loop.get('lateness_p50_s', 0.0):.3f} ms, "
                      f"p99 {1e3 * loop.get('lateness_p99_s', 0.0):.3f} ms, "
                      f"exec p99 {1e3 * loop.get('exec_p99_s', 0.0):.3f} ms, missed {loop.get('missed_deadlines', 0)}")
     return "\n".join(lines)
+
+
+def format_telemetry(tel: Mapping[str, Any]) -> str:
+    """The writer's health (``TelemetryHealth.to_dict()``) in one line."""
+    counts = f"{tel.get('records_waiting', 0)} records waiting, {tel.get('records_dropped', 0)} dropped"
+    if tel.get("degraded"):
+        return f"DEGRADED, retrying: {tel.get('error')}; {counts}"
+    return f"ok ({counts})" if tel.get("records_dropped") else "ok"
 
 
 def format_watch_line(status: Mapping[str, Any]) -> str:
@@ -82,7 +94,8 @@ def format_runs(runs: Sequence[Mapping[str, Any]]) -> str:
     for r in runs:
         samples = r.get("samples")
         rows.append(f"{str(r.get('name')):<44} {str(r.get('trajectory')):<12} {str(r.get('controller')):<5} "
-                    f"{str(r.get('end_reason') or 'unfinished'):<16} {'-' if samples is None else samples:>8}")
+                    f"{str(r.get('end_reason') or 'unfinished'):<16} {'-' if samples is None else samples:>8}"
+                    + (f"  {r['note']}" if r.get("note") else ""))
     return "\n".join(rows)
 
 
@@ -92,6 +105,9 @@ def format_result(result: Mapping[str, Any]) -> str:
             f"({result.get('samples', 0)} samples)")
     if result.get("run_dir"):
         head += f"\nrun directory {result['run_dir']}"
+    problem = telemetry_problem(result)
+    if problem:
+        head += f"\n{problem}"
     indices = result.get("indices")
     if not indices:
         return head + "\n(no trajectory samples: no quality indices)"

@@ -182,6 +182,11 @@ class ControlLoop:
         return self._sessions
 
     @property
+    def telemetry_writer(self) -> TelemetryWriter:
+        """The telemetry writer (its health and final results feed the operator's status)."""
+        return self._writer
+
+    @property
     def timing(self) -> CycleTiming:
         """The cycle-timing statistics (lateness, execution time, consecutive bad cycles)."""
         return self._timing

@@ -33,6 +33,7 @@ from controller.trajectory import TrajectoryLimitError
 from daemon import protocol
 from daemon.operator import OperatorReply, OperatorRequest
 from daemon.protocol import Reply, Request
+from daemon.run_outcome import with_final_result
 
 log = structlog.get_logger("scorbotd.server")
 
@@ -52,6 +53,14 @@ class LoopPort(Protocol):
     def submit(self, request: OperatorRequest) -> concurrent.futures.Future[OperatorReply]: ...
 
     def status(self) -> Any: ...
+
+
+class TelemetryPort(Protocol):
+    """What the status needs of the telemetry writer (daemon.telemetry.TelemetryWriter)."""
+
+    def health(self) -> Any: ...
+
+    def final_result(self, run_dir: str | None) -> dict[str, Any] | None: ...
 
 
 def peer_credentials(sock: socket.socket) -> Peer:
@@ -74,12 +83,16 @@ class CommandHandler:
     A command the loop does not take within ``reply_timeout_s`` is cancelled (it never runs
     later) and gets an ``internal`` reply saying so; the daemon keeps serving.  ``status_period_s``
     (the loop period) paces a client that polls status faster than the loop publishes it.
+    ``telemetry`` (the writer) adds the status's ``telemetry`` health and completes its
+    ``last_result`` with the writer's final result (daemon/run_outcome.py).
     """
 
     def __init__(self, loop: LoopPort, *, arm: ArmConfig, run_root: Path | None,
-                 reply_timeout_s: float = 5.0, status_period_s: float = 0.0) -> None:
+                 reply_timeout_s: float = 5.0, status_period_s: float = 0.0,
+                 telemetry: TelemetryPort | None = None) -> None:
         self.loop, self.arm, self.run_root, self.reply_timeout_s = loop, arm, run_root, reply_timeout_s
         self.status_period_s = status_period_s
+        self.telemetry = telemetry
         self._status_cache: tuple[Any, dict[str, Any]] | None = None
 
     def __call__(self, request: Request, peer: Peer) -> Reply:
@@ -105,7 +118,16 @@ class CommandHandler:
         if cached is None or cached[0] is not snap:
             cached = (snap, protocol.plain_json(snap.to_dict()))
             self._status_cache = cached
-        return cached[1]
+        if self.telemetry is None:
+            return cached[1]
+        # The writer's view changes without the loop (a retry succeeds): joined on every read.
+        data = dict(cached[1])
+        data["telemetry"] = protocol.plain_json(self.telemetry.health().to_dict())
+        last = data.get("last_result")
+        if last is not None:
+            data["last_result"] = protocol.plain_json(
+                with_final_result(last, self.telemetry.final_result(last.get("run_dir"))))
+        return data
 
     def _runs(self, limit: int) -> list[dict[str, Any]]:
         if self.run_root is None:
@@ -187,6 +209,8 @@ RESERVED_COMMANDS = frozenset({"stop", "estop", "status", "ping"})
 RESERVED_WAIT_S = 2.0
 #: Longest request line on the reserved slot [bytes] (its commands take no arguments).
 RESERVED_LINE_BYTES = 4096
+#: How often the acceptor checks that its socket file still exists [s] (re-created if not).
+SOCKET_CHECK_S = 0.5
 
 
 class OperatorServer:
@@ -196,7 +220,9 @@ class OperatorServer:
     When they are all taken, one more client gets the reserved slot: it is served a single
     request if that is one of :data:`RESERVED_COMMANDS` sent within :data:`RESERVED_WAIT_S`
     (anything else is refused "too many clients"), then closed, so stop and estop always get
-    through.  Clients beyond that are refused at once.
+    through.  Clients beyond that are refused at once.  The acceptor checks every
+    :data:`SOCKET_CHECK_S` that the socket file is still there and re-creates it (with a
+    warning in the log) when it has disappeared.
 
     Raises (from :meth:`start`):
         OSError: the path is taken by a live server or by something that is not a socket, or the
@@ -216,25 +242,64 @@ class OperatorServer:
         self._reserved: socket.socket | None = None     # the one client on the reserved slot
         self._lock = threading.Lock()
         self.served = 0            # requests answered (for statistics)
+        self.recreated = 0         # times the socket file was re-created after it disappeared
+        self._identity: tuple[int, int] | None = None    # (st_dev, st_ino) of our socket file
+        self._taken_warned = self._recreate_failed_warned = False
 
     # ---- lifecycle
 
     def start(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._remove_stale()
+        self._listener = self._bind()
+        self._thread = threading.Thread(target=self._accept_loop, name="scorbotd-socket", daemon=True)
+        self._thread.start()
+        log.info("socket_listening", path=str(self.path), mode=oct(self.mode), group=self.group)
+
+    def _bind(self) -> socket.socket:
+        """A listening socket at :attr:`path` with its mode and group (remembers its inode)."""
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
             sock.bind(str(self.path))
             os.chmod(self.path, self.mode)
             self._set_group()
             sock.listen(64)
+            st = os.lstat(self.path)
         except OSError:
             sock.close()
             raise
-        self._listener = sock
-        self._thread = threading.Thread(target=self._accept_loop, name="scorbotd-socket", daemon=True)
-        self._thread.start()
-        log.info("socket_listening", path=str(self.path), mode=oct(self.mode), group=self.group)
+        self._identity = (st.st_dev, st.st_ino)
+        return sock
+
+    def _socket_file_check(self) -> socket.socket | None:
+        """Called by the acceptor every :data:`SOCKET_CHECK_S`: if the socket file has gone
+        (deleted by hand, a tmp cleaner), a new listener on a re-created one (the caller swaps
+        it in); a path taken by something else is only warned about, once (never deleted)."""
+        try:
+            st = os.lstat(self.path)
+        except FileNotFoundError:
+            st = None
+        except OSError:
+            return None
+        if st is not None:
+            if (st.st_dev, st.st_ino) != self._identity and not self._taken_warned:
+                self._taken_warned = True
+                log.warning("socket_path_taken", path=str(self.path),
+                            detail="something else replaced the socket file; clients cannot reach this daemon")
+            return None
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            sock = self._bind()
+        except OSError as exc:
+            if not self._recreate_failed_warned:
+                self._recreate_failed_warned = True
+                log.error("socket_recreate_failed", path=str(self.path), error=str(exc))
+            return None
+        self._taken_warned = self._recreate_failed_warned = False
+        self.recreated += 1
+        log.warning("socket_recreated", path=str(self.path),
+                    detail="the socket file had disappeared; listening on a new one")
+        return sock
 
     def close(self) -> None:
         self._stop.set()
@@ -245,7 +310,9 @@ class OperatorServer:
             self._listener.close()
             self._listener = None
             try:
-                self.path.unlink()
+                st = os.lstat(self.path)
+                if (st.st_dev, st.st_ino) == self._identity:    # never another's file
+                    self.path.unlink()
             except FileNotFoundError:
                 pass
         with self._lock:
@@ -303,9 +370,19 @@ class OperatorServer:
     def _accept_loop(self) -> None:
         assert self._listener is not None
         self._listener.setblocking(False)
+        next_check = time.monotonic() + SOCKET_CHECK_S
         with selectors.DefaultSelector() as sel:
             sel.register(self._listener, selectors.EVENT_READ)
             while not self._stop.is_set():
+                if time.monotonic() >= next_check:
+                    next_check = time.monotonic() + SOCKET_CHECK_S
+                    fresh = self._socket_file_check()
+                    if fresh is not None:
+                        sel.unregister(self._listener)
+                        old, self._listener = self._listener, fresh
+                        old.close()
+                        fresh.setblocking(False)
+                        sel.register(fresh, selectors.EVENT_READ)
                 if not sel.select(timeout=0.2):
                     continue
                 try:

@@ -25,6 +25,7 @@ import structlog
 
 from config.loader import ENV_CONFIG, Override, ServiceConfig, load_service_config, parse_set_option
 from config.schema import ConfigError
+from daemon.locks import AlreadyRunning, InstanceLock, service_locks
 from daemon.sdnotify import Notifier
 from daemon.server import CommandHandler, OperatorServer
 
@@ -89,9 +90,15 @@ class Service:
         self._signals = 0
         self._stop_announced = False
         self._announce_lock = threading.Lock()
+        self._locks: list[InstanceLock] = []
+
+    def _release_locks(self) -> None:
+        while self._locks:
+            self._locks.pop().release()
 
     def run(self) -> int:
         from daemon.clock import RealClock
+        from daemon.interrupted_runs import close_interrupted_runs
         from daemon.loop import ControlLoop
         from drivers.registry import create_driver
 
@@ -107,17 +114,30 @@ class Service:
             return EXIT_CONFIG
         svc = cfg.service
         handler = CommandHandler(loop, arm=cfg.arm, run_root=run_dir, reply_timeout_s=svc.reply_timeout_s,
-                                 status_period_s=cfg.loop.period_s)
+                                 status_period_s=cfg.loop.period_s, telemetry=loop.telemetry_writer)
         server = OperatorServer(cfg.socket_path(), handler, mode=svc.socket_mode_bits, group=svc.socket_group,
                                 max_clients=svc.max_clients, idle_timeout_s=svc.client_idle_timeout_s)
         self._install_signals(loop)
+        # One daemon per socket and per device: the locks before the socket, the driver or the
+        # runs are touched (a second daemon must not close the first one's run as cut short).
+        try:
+            for lock in service_locks(server.path, cfg.driver, cfg.driver_options):
+                lock.acquire()
+                self._locks.append(lock)
+        except OSError as exc:
+            log.error("already_running" if isinstance(exc, AlreadyRunning) else "lock_failed", error=str(exc))
+            print(f"scorbotd: {exc}", file=sys.stderr)
+            self._release_locks()
+            return EXIT_RUNTIME
         try:                                  # the socket first: a second daemon fails before the driver
             run_dir.mkdir(parents=True, exist_ok=True)
             server.start()
         except OSError as exc:
             log.error("socket_failed", path=str(server.path), error=str(exc))
             print(f"scorbotd: cannot listen on {server.path}: {exc}", file=sys.stderr)
+            self._release_locks()
             return EXIT_RUNTIME
+        close_interrupted_runs(run_dir)       # logs each run it closes as cut short
         try:
             loop.open()
         except (OSError, TimeoutError) as exc:
@@ -125,6 +145,7 @@ class Service:
             print(f"scorbotd: cannot open the {cfg.driver} driver: {exc}", file=sys.stderr)
             server.close()
             loop.close()
+            self._release_locks()
             return EXIT_RUNTIME
         log.info("driver_open", driver=cfg.driver, period_s=cfg.loop.period_s, run_dir=str(run_dir),
                  config=cfg.sources.get("entry"))
@@ -155,6 +176,7 @@ class Service:
             server.close()
             monitor.stop()
             self.notifier.close()
+            self._release_locks()
         final = loop.status()
         log.info("stopped", exit_code=code, cycles=loop.cycle_count, state=final.state, u=list(final.u))
         return code

@@ -13,16 +13,28 @@ that far behind, the loop either waits for a buffer (on a clock that does not sl
 deadline exists) or counts the lost records in ``result.json`` (never blocks the real-time loop).
 On fault, stop or shutdown the partial chunk is flushed before ``result.json``: nothing recorded
 is lost.
+
+A write that fails (``OSError``: ENOSPC, EACCES, EROFS, EIO, ...) is never lost in silence: the
+writer logs it once with the path and errno, keeps the chunk in its outbox (bounded by
+``buffer_cycles`` records; past that it drops and counts), retries with a doubling back-off
+and writes the outbox in order once the disk takes writes again.  :meth:`TelemetryWriter.health`
+says whether it is degraded, what failed, and how many records wait and were dropped; every
+``result.json`` carries a ``telemetry`` section with the run's own count and errors.  Files are
+written to a ``.tmp`` name and renamed, so a failed or killed write leaves no half file.
 """
 from __future__ import annotations
 
+import collections
 import datetime as _dt
+import errno as _errno
 import json
 import math
+import os
 import platform
 import queue
 import re
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,6 +44,8 @@ import numpy as np
 import structlog
 
 from controller.indices import QualityIndices, quality_indices
+from daemon.locks import lock_directory, unlock
+from daemon.run_outcome import cut_short_note, telemetry_problem
 
 log = structlog.get_logger("scorbotd.telemetry")
 
@@ -100,11 +114,30 @@ def _json_default(obj: Any) -> Any:
     return repr(obj)
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    """Write strict JSON (non-finite floats become null) atomically (tmp file + rename)."""
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_finite(data), indent=1, default=_json_default, allow_nan=False), encoding="utf-8")
-    tmp.replace(path)
+def write_json(path: Path, data: dict[str, Any]) -> None:
+    """Write strict JSON (non-finite floats become null) atomically (tmp file + rename).
+
+    Raises:
+        OSError: the file cannot be written (no half file is left behind).
+    """
+    text = json.dumps(_finite(data), indent=1, default=_json_default, allow_nan=False)
+    _atomic_write(path, lambda f: f.write(text.encode("utf-8")))
+
+
+def _atomic_write(path: Path, fill: Callable[[Any], object]) -> None:
+    """``fill(binary file)`` into ``path`` + ".tmp", then rename it over ``path``.  On failure the
+    tmp file is removed (on a full disk that gives its blocks back) and the OSError raised."""
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        with open(tmp, "wb") as f:
+            fill(f)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
 
 
 def _finite(data: Any) -> Any:
@@ -141,10 +174,16 @@ class Session:
         self._i = 0
         self._chunk_no = 0
         self.records = 0
-        self.records_lost = 0
+        self.records_lost = 0          # no free buffer in the cycle (loop side)
+        self.records_dropped = 0       # the writer's outbox was full while the disk failed
+        self.write_errors: list[str] = []    # distinct write errors of this run (writer thread)
         self.finished = False
-        #: Set by the writer thread once result.json is written (or computed, without a run_dir).
+        #: Set by the writer thread once the run's result is computed and its first write tried
+        #: (``telemetry.written`` says whether result.json is on disk); replaced by a new dict
+        #: when a later retry writes it.
         self.result: dict[str, Any] | None = None
+        #: An flock on the run directory while it records (daemon/interrupted_runs.py skips it).
+        self.dir_lock: int | None = None
         self.kept: list[dict[str, np.ndarray]] = []
         self._e2: list[np.ndarray] = []   # e rows of phase 2 (writer thread only)
         self._s2: list[np.ndarray] = []
@@ -157,6 +196,7 @@ class Session:
                 self._buf = self._pool.get(block=self.block_when_full, timeout=10.0 if self.block_when_full else None)
             except queue.Empty:
                 self.records_lost += 1
+                self.writer.records_lost += 1
                 return None
         return self._buf, self._i
 
@@ -198,7 +238,10 @@ class Session:
                 self._buf = None
 
     # -- writer thread ------------------------------------------------------------------------
-    def _write_chunk(self, buf: dict[str, np.ndarray], n: int, number: int) -> None:
+    def _absorb(self, buf: dict[str, np.ndarray], n: int) -> dict[str, np.ndarray]:
+        """Copy a chunk out of its buffer (given back to the pool at once), add its trajectory
+        rows to the run's indices and keep it in memory if asked: all before any disk write, so
+        the result and the loop's buffers never wait on a failing disk."""
         data = {name: arr[:n].copy() for name, arr in buf.items()}
         self.buffer_returned(buf)
         p2 = data["phase"] == PHASE_TRAJECTORY
@@ -207,13 +250,17 @@ class Session:
             self._s2.append(data["s"][p2])
         if self.keep:
             self.kept.append(data)
+        return data
+
+    def _save_chunk(self, data: dict[str, np.ndarray], number: int) -> None:
+        """Write one chunk file (raises OSError)."""
         if self.run_dir is not None:
-            np.savez(self.run_dir / f"telemetry-{number:04d}.npz", **data)
+            _atomic_write(self.run_dir / f"telemetry-{number:04d}.npz", lambda f: np.savez(f, **data))
 
     def buffer_returned(self, buf: dict[str, np.ndarray]) -> None:
         self._pool.put(buf)
 
-    def _write_result(self, result: dict[str, Any]) -> None:
+    def _compute_result(self, result: dict[str, Any]) -> dict[str, Any]:
         indices = None
         if self._e2:
             try:
@@ -223,13 +270,71 @@ class Session:
         result.update({"format": FORMAT_VERSION, "indices": indices, "samples": self.records,
                        "records_lost": self.records_lost, "chunks": self._chunk_no,
                        "trajectory_samples": int(sum(len(a) for a in self._e2))})
+        return result
+
+    def telemetry_outcome(self, *, written: bool, unwritten_records: int) -> dict[str, Any]:
+        """The ``telemetry`` section of this run's result: complete or what went wrong."""
+        return {"complete": written and not (self.records_dropped or self.records_lost or self.write_errors
+                                             or unwritten_records),
+                "written": written, "records_dropped": self.records_dropped, "records_lost": self.records_lost,
+                "unwritten_records": unwritten_records, "write_errors": list(self.write_errors)}
+
+    def _save_result(self, result: dict[str, Any]) -> dict[str, Any]:
+        """Write result.json (raises OSError); returns what was written."""
+        out = {**result, "telemetry": self.telemetry_outcome(written=True, unwritten_records=0)}
         if self.run_dir is not None:
-            _write_json(self.run_dir / "result.json", result)
-        self.result = result
+            write_json(self.run_dir / "result.json", out)
+        return out
+
+    def release_dir_lock(self) -> None:
+        if self.dir_lock is not None:
+            unlock(self.dir_lock)
+            self.dir_lock = None
 
     def data(self) -> dict[str, np.ndarray]:
         """The kept records as one array per field (``keep=True`` sessions, after the writer drained)."""
         return _concat(self.kept, self.k, self.m)
+
+
+@dataclass(frozen=True)
+class TelemetryHealth:
+    """What the writer can say about the disk (``scorbotctl status``'s telemetry line).
+
+    ``degraded``: the last write failed and the writer is retrying; ``error``, ``errno_name`` and
+    ``path`` name that failure; ``records_waiting``: records handed to the writer and not on
+    disk yet; ``records_dropped``: records that will never reach the disk (the writer's outbox
+    was full, or the loop found no free buffer) since the daemon started.
+    """
+
+    degraded: bool = False
+    error: str | None = None
+    errno_name: str | None = None
+    path: str | None = None
+    records_waiting: int = 0
+    records_dropped: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class _Outgoing:
+    """A job in the writer's outbox: written in order, retried while the disk fails."""
+
+    kind: str                      # "chunk" or "result"
+    session: Session
+    data: Any                      # the chunk's arrays, or the computed result
+    number: int = 0                # chunk number
+    records: int = 0               # records of a chunk
+    published: bool = False        # a result: session.result set
+
+
+#: First and longest wait between two tries of a failed write [s] (doubling in between).
+RETRY_INITIAL_S = 0.05
+RETRY_MAX_S = 1.0
+#: Final results kept for :meth:`TelemetryWriter.final_result` (the status asks for the last).
+FINAL_RESULTS_KEPT = 32
+_RETRY = object()                  # the writer's queue timed out: time to retry
 
 
 class TelemetryWriter:
@@ -238,19 +343,40 @@ class TelemetryWriter:
     Args:
         run_root: where run directories go; None keeps nothing on disk.
         chunk_cycles: records per chunk file.
-        buffer_cycles: records the in-memory pool holds (rounded up to whole chunks).
+        buffer_cycles: records the in-memory pool holds (rounded up to whole chunks); the
+            writer's outbox of chunks not yet written holds as many more.
+        retry_initial_s, retry_max_s: back-off between tries of a failed write [s].
+
+    Public state read by other threads: :meth:`health`, :meth:`final_result`,
+    :meth:`unwritten`, :attr:`errors` (what :meth:`stop` and :meth:`report_unwritten` could not
+    write, and each distinct write failure).
     """
 
-    def __init__(self, run_root: Path | None, chunk_cycles: int, buffer_cycles: int) -> None:
+    def __init__(self, run_root: Path | None, chunk_cycles: int, buffer_cycles: int, *,
+                 retry_initial_s: float = RETRY_INITIAL_S, retry_max_s: float = RETRY_MAX_S) -> None:
         self.run_root = Path(run_root) if run_root is not None else None
         self.chunk_cycles = int(chunk_cycles)
         self.pool_chunks = max(2, -(-int(buffer_cycles) // self.chunk_cycles))
-        self._q: queue.SimpleQueue[tuple[Any, ...] | None] = queue.SimpleQueue()
+        self.outbox_records_max = self.pool_chunks * self.chunk_cycles
+        self.retry_initial_s, self.retry_max_s = float(retry_initial_s), float(retry_max_s)
+        self._q: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._thread: threading.Thread | None = None
         self.errors: list[str] = []
+        self.records_lost = 0          # incremented by Session.row in the loop thread
         self._pending = 0
         self._pending_runs: dict[str, int] = {}    # run directory -> jobs queued, not yet written
         self._idle = threading.Condition()
+        # Writer-thread state; the counters are changed under self._idle (health() reads them).
+        self._outbox: collections.deque[_Outgoing] = collections.deque()
+        self._outbox_records = 0
+        self._queued_records = 0
+        self._dropped = 0
+        self._fault: tuple[str, str, str, float] | None = None   # (error text, errno name, path, since)
+        self._logged: set[str] = set()     # errno names logged in this degraded episode
+        self._drop_logged = False
+        self._backoff_s = self.retry_initial_s
+        self._next_try = 0.0
+        self._finals: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
 
     def start(self) -> None:
         if self._thread is None:
@@ -258,11 +384,12 @@ class TelemetryWriter:
             self._thread.start()
 
     def stop(self, timeout_s: float = 5.0) -> bool:
-        """Write everything queued, waiting at most ``timeout_s`` [s], then end the thread.
+        """Write everything queued, waiting at most ``timeout_s`` [s], then end the thread (one
+        last try of the outbox, back-off or not).
 
         Returns:
-            False when the writer had not finished in time (a stuck disk): what was not written
-            is logged and added to :attr:`errors`; the (daemon) thread is abandoned.
+            False when something was not written (a stuck or failing disk): what is logged and
+            added to :attr:`errors`; a stuck (daemon) thread is abandoned.
         """
         if self._thread is None:
             return True
@@ -272,7 +399,10 @@ class TelemetryWriter:
         self._thread = None
         if alive:
             self.report_unwritten(f"stop waited {timeout_s:g} s")
-        return not alive
+        elif self.unwritten():
+            fault = self._fault
+            self.report_unwritten(f"the disk still fails: {fault[0]}" if fault else "stopped")
+        return not alive and not self.unwritten()
 
     def unwritten(self) -> dict[str, int]:
         """Jobs queued but not yet written, per run directory ("memory" for sessions without one)."""
@@ -287,27 +417,47 @@ class TelemetryWriter:
         msg = (f"telemetry writer: {sum(left.values())} job(s) not written ({why}): "
                + ", ".join(f"{run} ({n})" for run, n in sorted(left.items())))
         self.errors.append(msg)
-        log.warning("telemetry_not_flushed", why=why, jobs=sum(left.values()), runs=sorted(left))
+        log.warning("telemetry_not_flushed", why=why, jobs=sum(left.values()), runs=sorted(left),
+                    records_waiting=self.health().records_waiting)
 
     def drain(self, timeout_s: float = 30.0) -> bool:
         """Wait until every queued job is written (tests, simulate).  True when idle."""
         with self._idle:
             return self._idle.wait_for(lambda: self._pending == 0, timeout=timeout_s)
 
+    def health(self) -> TelemetryHealth:
+        """The writer's state now (any thread)."""
+        with self._idle:
+            fault = self._fault
+            return TelemetryHealth(degraded=fault is not None, error=fault[0] if fault else None,
+                                   errno_name=fault[1] if fault else None, path=fault[2] if fault else None,
+                                   records_waiting=self._queued_records + self._outbox_records,
+                                   records_dropped=self._dropped + self.records_lost)
+
+    def final_result(self, run_dir: str | None) -> dict[str, Any] | None:
+        """The computed result of the run recorded in ``run_dir`` (None: not computed yet, or
+        unknown); its ``telemetry.written`` says whether result.json is on disk.  Any thread."""
+        with self._idle:
+            return self._finals.get(str(run_dir) if run_dir is not None else "memory")
+
     def submit(self, job: tuple[Any, ...]) -> None:
         run = _run_key(job[1])
         with self._idle:
             self._pending += 1
             self._pending_runs[run] = self._pending_runs.get(run, 0) + 1
+            if job[0] == "chunk":
+                self._queued_records += job[3]
         if self._thread is None:      # not started: do it inline (never in a real-time loop)
-            self._do(job)
+            self._accept(job)
+            self._flush(force=True)
         else:
             self._q.put(job)
 
     def begin(self, trajectory: str, controller: str, header: dict[str, Any], *, k: int, m: int,
               keep: bool = False, block_when_full: bool = False,
               now: Callable[[], _dt.datetime] = _dt.datetime.now) -> Session:
-        """A new session; creates its run directory and writes header.json (caller's thread).
+        """A new session; creates its run directory, locks it (flock: a daemon starting meanwhile
+        does not take it for a cut-short run) and writes header.json (caller's thread).
 
         Raises:
             OSError: the run directory cannot be created or written.
@@ -334,50 +484,193 @@ class TelemetryWriter:
             "fields": {name: {"shape": ["n", *[k if d == "k" else m if d == "m" else d for d in shape]],
                               "dtype": dtype} for name, (shape, dtype) in FIELDS.items()},
         }
+        session = Session(self, run_dir, full_header, k, m, self.chunk_cycles, self.pool_chunks, keep, block_when_full)
         if run_dir is not None:
-            _write_json(run_dir / "header.json", full_header)
-        return Session(self, run_dir, full_header, k, m, self.chunk_cycles, self.pool_chunks, keep, block_when_full)
+            session.dir_lock = lock_directory(run_dir)
+            try:
+                write_json(run_dir / "header.json", full_header)
+            except OSError:
+                session.release_dir_lock()
+                try:
+                    run_dir.rmdir()
+                except OSError:
+                    pass
+                raise
+        return session
 
     def discard(self, session: Session) -> None:
         """Drop a session that never recorded (its request was refused): its directory goes."""
         session.finished = True
         self.submit(("discard", session))
 
+    # -- the writer thread ----------------------------------------------------------------------
     def _run(self) -> None:
         while True:
-            job = self._q.get()
+            wait = self._retry_wait()
+            try:
+                job = self._q.get(timeout=wait) if wait is not None else self._q.get()
+            except queue.Empty:
+                job = _RETRY
             if job is None:
+                self._flush(force=True)
                 return
-            self._do(job)
+            if job is not _RETRY:
+                self._accept(job)
+            self._flush(force=False)
 
-    def _do(self, job: tuple[Any, ...]) -> None:
+    def _retry_wait(self) -> float | None:
+        """Seconds until the next try of the outbox (None: nothing to retry)."""
+        if not self._outbox:
+            return None
+        return max(0.0, self._next_try - time.monotonic())
+
+    def _accept(self, job: tuple[Any, ...]) -> None:
+        """Take a job off the queue: absorb a chunk and put it in the outbox (or drop it when
+        the outbox is full), compute a result, remove a discarded directory."""
+        kind, session = job[0], job[1]
         try:
-            kind, session = job[0], job[1]
             if kind == "chunk":
-                session._write_chunk(job[2], job[3], job[4])
-            elif kind == "discard":
-                if session.run_dir is not None:
-                    for f in session.run_dir.iterdir():
-                        f.unlink()
-                    session.run_dir.rmdir()
-            else:
-                session._write_result(job[2])
-        except Exception as exc:  # a full disk must never stop the loop; report it instead
-            self.errors.append(f"telemetry writer: {type(exc).__name__}: {exc}")
-            if job[0] == "chunk":
-                job[1].buffer_returned(job[2])
-            elif job[0] == "result":
-                job[1].result = {"error": str(exc), **job[2]}
-        finally:
-            run = _run_key(job[1])
-            with self._idle:
-                self._pending -= 1
-                left = self._pending_runs.get(run, 1) - 1
-                if left:
-                    self._pending_runs[run] = left
+                buf, n, number = job[2], job[3], job[4]
+                data = session._absorb(buf, n)
+                with self._idle:
+                    self._queued_records -= n
+                    full = self._outbox_records + n > self.outbox_records_max
+                    if full:
+                        self._dropped += n
+                    else:
+                        self._outbox_records += n
+                if full:
+                    session.records_dropped += n
+                    self._log_drop(session, n)
+                    self._done(session)
                 else:
-                    self._pending_runs.pop(run, None)
-                self._idle.notify_all()
+                    self._outbox.append(_Outgoing("chunk", session, data, number, n))
+            elif kind == "discard":
+                try:
+                    if session.run_dir is not None:
+                        for f in session.run_dir.iterdir():
+                            f.unlink()
+                        session.run_dir.rmdir()
+                except OSError as exc:
+                    log.warning("telemetry_discard_failed", path=str(session.run_dir), error=str(exc))
+                session.release_dir_lock()
+                self._done(session)
+            else:
+                self._outbox.append(_Outgoing("result", session, session._compute_result(dict(job[2]))))
+        except Exception as exc:  # noqa: BLE001 - a bug here must never stop the writer; report it
+            log.exception("telemetry_writer_failed", job=kind, run=_run_key(session))
+            self.errors.append(f"telemetry writer: {type(exc).__name__}: {exc}")
+            if kind == "chunk":
+                with self._idle:
+                    self._queued_records -= job[3]
+            self._done(session)
+
+    def _flush(self, *, force: bool) -> None:
+        """Write the outbox in order until it is empty or a write fails (then back off).  Results
+        that could not be written are published unwritten, so nobody waits on a failing disk."""
+        if self._outbox and (force or time.monotonic() >= self._next_try):
+            while self._outbox:
+                item = self._outbox[0]
+                try:
+                    self._write(item)
+                except OSError as exc:
+                    self._failed(item, exc)
+                    break
+                except Exception as exc:  # noqa: BLE001 - not the disk: a bug; never retried forever
+                    log.exception("telemetry_writer_failed", job=item.kind, run=_run_key(item.session))
+                    self.errors.append(f"telemetry writer: {type(exc).__name__}: {exc}")
+                    self._pop(item, dropped=True)
+                    continue
+                self._pop(item, dropped=False)
+                self._recovered()
+        for item in self._outbox:
+            if item.kind == "result" and not item.published:
+                item.published = True
+                self._publish(item.session, {**item.data, "telemetry": item.session.telemetry_outcome(
+                    written=False, unwritten_records=self._unwritten_records(item.session))})
+
+    def _write(self, item: _Outgoing) -> None:
+        if item.kind == "chunk":
+            item.session._save_chunk(item.data, item.number)
+        else:
+            written = item.session._save_result(item.data)
+            item.session.release_dir_lock()
+            item.published = True
+            self._publish(item.session, written)
+
+    def _pop(self, item: _Outgoing, *, dropped: bool) -> None:
+        self._outbox.popleft()
+        if item.kind == "chunk":
+            with self._idle:
+                self._outbox_records -= item.records
+                if dropped:
+                    self._dropped += item.records
+            if dropped:
+                item.session.records_dropped += item.records
+        self._done(item.session)
+
+    def _unwritten_records(self, session: Session) -> int:
+        return sum(i.records for i in self._outbox if i.session is session)
+
+    def _publish(self, session: Session, result: dict[str, Any]) -> None:
+        session.result = result
+        with self._idle:
+            self._finals[_run_key(session)] = result
+            self._finals.move_to_end(_run_key(session))
+            while len(self._finals) > FINAL_RESULTS_KEPT:
+                self._finals.popitem(last=False)
+
+    def _failed(self, item: _Outgoing, exc: OSError) -> None:
+        """A write failed: degraded, back off, log once per errno in this episode."""
+        target = (item.session.run_dir or Path(".")) / (f"telemetry-{item.number:04d}.npz" if item.kind == "chunk"
+                                                        else "result.json")
+        name = _errno.errorcode.get(exc.errno or 0, "E?")
+        text = f"{target}: [Errno {exc.errno}] {exc.strerror or exc} ({name})"
+        now = time.monotonic()
+        with self._idle:
+            since = self._fault[3] if self._fault else now
+            self._fault = (text, name, str(target), since)
+        if text not in item.session.write_errors and len(item.session.write_errors) < 8:
+            item.session.write_errors.append(text)
+        if name not in self._logged:
+            self._logged.add(name)
+            self.errors.append(f"telemetry writer: {text}")
+            log.error("telemetry_write_failed", path=str(target), errno=exc.errno, error=name,
+                      detail=exc.strerror or str(exc), records_waiting=self.health().records_waiting,
+                      retry="with back-off up to {:g} s; records kept up to {}".format(
+                          self.retry_max_s, self.outbox_records_max))
+        self._next_try = now + self._backoff_s
+        self._backoff_s = min(self.retry_max_s, 2.0 * self._backoff_s)
+
+    def _recovered(self) -> None:
+        if self._fault is None:
+            return
+        with self._idle:
+            fault, self._fault = self._fault, None
+        log.warning("telemetry_recovered", after_s=round(time.monotonic() - fault[3], 3), last_error=fault[0],
+                    records_dropped=self.health().records_dropped)
+        self._logged.clear()
+        self._drop_logged = False
+        self._backoff_s = self.retry_initial_s
+        self._next_try = 0.0
+
+    def _log_drop(self, session: Session, n: int) -> None:
+        if not self._drop_logged:
+            self._drop_logged = True
+            log.error("telemetry_records_dropped", run=_run_key(session), records=n,
+                      outbox_records=self.outbox_records_max,
+                      detail="the writer's outbox is full while the disk fails; counting what is dropped")
+
+    def _done(self, session: Session) -> None:
+        run = _run_key(session)
+        with self._idle:
+            self._pending -= 1
+            left = self._pending_runs.get(run, 1) - 1
+            if left:
+                self._pending_runs[run] = left
+            else:
+                self._pending_runs.pop(run, None)
+            self._idle.notify_all()
 
 
 def _run_key(session: Session) -> str:
@@ -411,7 +704,7 @@ class Run:
     result: dict[str, Any] | None
 
 
-def _read_json(path: Path) -> dict[str, Any]:
+def read_json(path: Path) -> dict[str, Any]:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except OSError as exc:
@@ -433,7 +726,7 @@ def load_run(path: str | Path) -> Run:
     p = Path(path)
     if not p.is_dir():
         raise TelemetryError(f"{p}: not a run directory")
-    header = _read_json(p / "header.json")
+    header = read_json(p / "header.json")
     if header.get("format") != FORMAT_VERSION:
         raise TelemetryError(f"{p}: header format {header.get('format')!r}, this version reads {FORMAT_VERSION}")
     chunks = []
@@ -451,7 +744,7 @@ def load_run(path: str | Path) -> Run:
     k = int(shapes.get("weight_norms", {}).get("shape", ["n", 0])[1])
     m = int(shapes.get("weights", {}).get("shape", ["n", 0])[1])
     result_path = p / "result.json"
-    result = _read_json(result_path) if result_path.exists() else None
+    result = read_json(result_path) if result_path.exists() else None
     return Run(p, header, _concat(chunks, k, m), result)
 
 
@@ -477,10 +770,13 @@ class RunSummary:
     start_time: str
     end_reason: str | None
     samples: int | None
+    #: "cut short at t = ..." (an interrupted run) or what its telemetry lacks; None: nothing to say.
+    note: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {"path": str(self.path), "trajectory": self.trajectory, "controller": self.controller,
-                "start_time": self.start_time, "end_reason": self.end_reason, "samples": self.samples}
+                "start_time": self.start_time, "end_reason": self.end_reason, "samples": self.samples,
+                "note": self.note}
 
 
 def list_runs(run_root: str | Path) -> list[RunSummary]:
@@ -492,16 +788,17 @@ def list_runs(run_root: str | Path) -> list[RunSummary]:
     out = []
     for d in sorted(x for x in root.iterdir() if x.is_dir()):
         try:
-            header = _read_json(d / "header.json")
+            header = read_json(d / "header.json")
         except TelemetryError:
             continue
         result = None
         if (d / "result.json").exists():
             try:
-                result = _read_json(d / "result.json")
+                result = read_json(d / "result.json")
             except TelemetryError:
                 result = None
+        note = (cut_short_note(result) or telemetry_problem(result)) if result else None
         out.append(RunSummary(d, str(header.get("trajectory", "?")), str(header.get("controller", "?")),
                               str(header.get("start_time", "")), result.get("end_reason") if result else None,
-                              result.get("samples") if result else None))
+                              result.get("samples") if result else None, note))
     return out

@@ -34,11 +34,12 @@ cycle:
 class Daemon:
     """A scorbotd subprocess on the shipped loopback deployment with absolute encoders (no homing)."""
 
-    def __init__(self, tmp: Path, *extra: str, env: dict[str, str] | None = None) -> None:
+    def __init__(self, tmp: Path, *extra: str, env: dict[str, str] | None = None,
+                 launcher: tuple[str, ...] = ("-m", "daemon.service"), log_name: str = "scorbotd.log") -> None:
         self.socket = tmp / "run" / "scorbotd.sock"
         self.run_dir = tmp / "runs"
-        self.stderr_path = tmp / "scorbotd.log"
-        args = [sys.executable, "-m", "daemon.service", "--socket", str(self.socket), "--run-dir", str(self.run_dir),
+        self.stderr_path = tmp / log_name
+        args = [sys.executable, *launcher, "--socket", str(self.socket), "--run-dir", str(self.run_dir),
                 "--set", "driver.override.sim.absolute_encoders=true", *extra]
         full_env = {k: v for k, v in os.environ.items() if not k.startswith(("SCORBOT_", "NOTIFY_", "WATCHDOG_"))}
         full_env.update(env or {})
@@ -147,8 +148,8 @@ def test_start_run_wait_runs_report_stop(daemon: Daemon, short_file: Path, tmp_p
     assert code == 0, err
     assert "e_max" in out and (tmp_path / "fig" / "indices.csv").exists()
     assert any(p.suffix == ".png" for p in (tmp_path / "fig").iterdir())
-    code, out, _ = ctl(daemon, "stop")
-    assert code == 0
+    code, out, err = ctl(daemon, "stop")
+    assert code == 0, err
     daemon.wait_until(lambda: daemon.status()["state"] == "DISABLED", "DISABLED after stop")
     # Every command that moves the arm was logged with the peer's uid.
     moves = [e for e in daemon.log_events() if e.get("event") == "motion_command"]

@@ -120,14 +120,14 @@ def _stuck_disk(rig: DaemonRig):
 
     release = threading.Event()
     session_cls = type(rig.loop.last_session)
-    write_chunk = session_cls._write_chunk
+    save_chunk = session_cls._save_chunk
 
-    def stuck(self, buf, n, number):
+    def stuck(self, data, number):
         release.wait()
-        write_chunk(self, buf, n, number)
+        save_chunk(self, data, number)
 
-    session_cls._write_chunk = stuck
-    return release, lambda: setattr(session_cls, "_write_chunk", write_chunk)
+    session_cls._save_chunk = stuck
+    return release, lambda: setattr(session_cls, "_save_chunk", save_chunk)
 
 
 def test_shutdown_with_a_stuck_writer_is_bounded_and_says_what_was_not_written(tmp_path, monkeypatch):
