@@ -1,6 +1,8 @@
 """scorbotd: the service entry point.
 
-Loads the configuration (config/loader.py), opens the driver, runs the control loop in the main
+Loads the configuration (config/loader.py), takes the single-instance locks (daemon/locks.py:
+one daemon per socket and per device), closes the runs a dead daemon left without a result
+(daemon/interrupted_runs.py), opens the driver, runs the control loop in the main
 thread on the real clock, serves the operator socket from its own threads, and talks to systemd
 (READY, WATCHDOG while the loop's cycle counter advances, STATUS, STOPPING).  SIGTERM or SIGINT
 ask the loop for a controlled stop; the process exits when the loop has zeroed the outputs and
@@ -131,13 +133,13 @@ class Service:
             return EXIT_RUNTIME
         try:                                  # the socket first: a second daemon fails before the driver
             run_dir.mkdir(parents=True, exist_ok=True)
+            close_interrupted_runs(run_dir)   # before any client can list them; logs each it closes
             server.start()
         except OSError as exc:
             log.error("socket_failed", path=str(server.path), error=str(exc))
             print(f"scorbotd: cannot listen on {server.path}: {exc}", file=sys.stderr)
             self._release_locks()
             return EXIT_RUNTIME
-        close_interrupted_runs(run_dir)       # logs each run it closes as cut short
         try:
             loop.open()
         except (OSError, TimeoutError) as exc:
