@@ -257,9 +257,11 @@ class Ctl:
             print(f"scorbotctl: report: {exc}", file=self.err)
             return EXIT_REFUSED
         text = format_comparison(indices, str(run.header.get("controller", "")))
-        note = cut_short_note(run.result) or (telemetry_problem(run.result) if run.result else None)
         if run.result is None:
-            note = "unfinished: no result.json (still recording, or its daemon has not restarted since it died)"
+            note: str | None = ("unfinished: no result.json (still recording, or its daemon has not "
+                                "restarted since it died)")
+        else:
+            note = cut_short_note(run.result) or telemetry_problem(run.result)
         if note:
             text = f"{path.name}: {note}\n{text}"
         if self.args.out:
