@@ -45,7 +45,7 @@ PWM_PERIOD_CYCLES = 800
 FIRMWARE_DIR = Path(__file__).resolve().parents[2] / "firmware"
 BUILD_DIR = FIRMWARE_DIR / "build"
 
-_REPORT = struct.Struct("<Q3d3QIIQ")
+_REPORT = struct.Struct("<Q3d3QIIQI")
 _REPLY = struct.Struct("<3i4B3Hhi")
 
 
@@ -92,6 +92,8 @@ class FirmwareBoxHandle:
         self.input_changed_cycle: dict[str, int] = {}
         self._inputs_sent: dict[str, object] = {}
         self.request_end_cycle = 0
+        #: Times the AVR restarted (its watchdog reset it, or it jumped to 0) since the start.
+        self.resets = 0
         self._stop = threading.Event()
         self._error: BaseException | None = None
         ours, theirs = socket.socketpair()
@@ -220,7 +222,7 @@ class FirmwareBoxHandle:
             data = _recv_exact(sock, _REPORT.size)
             if data is None:
                 raise _HarnessEnded(self._harness_stderr())
-            cycle, d1, d2, d3, off1, off2, off3, dropped, rt, req_end = _REPORT.unpack(data)
+            cycle, d1, d2, d3, off1, off2, off3, dropped, rt, req_end, resets = _REPORT.unpack(data)
             if self._stop.is_set():
                 sock.sendall(_REPLY.pack(0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0))
                 return
@@ -253,6 +255,7 @@ class FirmwareBoxHandle:
             self.pwm_off_cycle = (off1, off2, off3)
             self.rt_cycles = rt
             self.request_end_cycle = req_end
+            self.resets = resets
             self.steps += 1
             self.avr_cycle = cycle
 

@@ -5,7 +5,7 @@
  * Every step of --step-us of AVR time the harness sends the plant what the pins did and waits
  * for its answer before simulating the next step:
  *
- *   harness -> plant  (struct step_report, 80 bytes, little-endian)
+ *   harness -> plant  (struct step_report, 84 bytes, little-endian)
  *     cycle           AVR cycle at the end of the step
  *     drive[3]        mean of (PWM pin level x direction) over the step, -1..1 of the supply:
  *                     the pin is the timer's compare output while OC4x is connected (COM4x1),
@@ -17,19 +17,21 @@
  *     rt_cycles       last request-to-reply time: first request byte into the UART to the
  *                     reply's 0x00 out of it
  *     request_end_cycle  cycle at which the last request's 0x00 went into the UART
+ *     resets          times the AVR restarted at address 0 (its watchdog, a crash) so far
  *   plant -> harness  (struct plant_reply, 28 bytes)
  *     counts[3]       encoder positions [x4 counts] to reach during the next step: the
  *                     harness spreads the edges evenly over it on PB0..PB5
  *     switches        bit j-1: home switch of axis j closed (pin LOW for the bits of
  *                     --home-active-low, HIGH for the others)
- *     estop           1: the e-stop chain is open (PC7 HIGH)
+ *     estop           1: the e-stop chain is open (PE4 HIGH)
  *     amp_fault       bit j-1: EN/DIAG of axis j pulled LOW
  *     quit            1: end the simulation
  *     cs_mv[3]        current-sense voltages on ADC0..2 [mV]
  *     drop            frames to take off the box-to-host wire from now on (-1: all)
  *
  * Options: --elf FILE (required), --plant-fd N (required), --step-us N (1000),
- * --realtime (never run ahead of the wall clock), --home-active-low MASK (7).
+ * --realtime (never run ahead of the wall clock, and never faster than it to make up a lag),
+ * --home-active-low MASK (7).
  * Prints "pty PATH" on stdout once the pty exists.  Exit 0 on quit or when the plant closes
  * the socket; 1 on a bad argument, a firmware that does not load, or a crashed AVR. */
 #include <errno.h>
@@ -45,6 +47,7 @@
 #include "sim_io.h"
 #include "sim_irq.h"
 #include "avr_adc.h"
+#include "avr_extint.h"
 #include "avr_ioport.h"
 #include "avr_timer.h"
 #include "avr_uart.h"
@@ -63,6 +66,7 @@ struct __attribute__((packed)) step_report {
     uint32_t dropped;
     uint32_t rt_cycles;
     uint64_t request_end_cycle;
+    uint32_t resets;
 };
 
 struct __attribute__((packed)) plant_reply {
@@ -152,6 +156,7 @@ static uint64_t rx_frame_start_cycle;
 static int rx_in_frame;
 static uint32_t last_rt_cycles;
 static uint64_t request_end_cycle;
+static uint32_t resets;
 
 static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
 {
@@ -190,7 +195,7 @@ static void on_uart_in(struct avr_irq_t *irq, uint32_t value, void *param)
 /* --- the encoder inputs --------------------------------------------------------------------- */
 /* --- input pins, driven from outside: simavr's "external" levels, so that the firmware's
  * pull-up writes to PORTx cannot override what the wiring drives ------------------------------ */
-static avr_ioport_external_t ext_b = {.name = 'B'}, ext_c = {.name = 'C'};
+static avr_ioport_external_t ext_b = {.name = 'B'}, ext_c = {.name = 'C'}, ext_e = {.name = 'E'};
 
 static void drive_pin(avr_ioport_external_t *ext, avr_irq_t *irq, int bit, int level)
 {
@@ -205,7 +210,7 @@ static void drive_pin(avr_ioport_external_t *ext, avr_irq_t *irq, int bit, int l
 
 static const uint8_t GRAY[4] = {0x0, 0x1, 0x3, 0x2};   /* bit 0 = P0, bit 1 = P1 */
 static int64_t enc_pos[3], enc_target[3];
-static uint64_t enc_next_cycle[3], enc_interval[3];
+static uint64_t enc_interval[3];
 static avr_irq_t *pin_b[6];
 
 static void encoder_edge(int j)
@@ -219,24 +224,48 @@ static void encoder_edge(int j)
             drive_pin(&ext_b, pin_b[2 * j + k], 2 * j + k, (after >> k) & 1);
 }
 
-static void encoder_schedule(uint64_t step_start, uint64_t step_cycles)
+/* Edges are simavr cycle timers, so they land on their exact cycle even while the AVR sleeps. */
+static avr_cycle_count_t encoder_timer(struct avr_t *a, avr_cycle_count_t when, void *param)
+{
+    (void)a;
+    int j = (int)(intptr_t)param;
+    encoder_edge(j);
+    return enc_pos[j] == enc_target[j] ? 0 : when + enc_interval[j];
+}
+
+static void encoder_schedule(uint64_t step_cycles)
 {
     for (int j = 0; j < 3; j++) {
+        avr_cycle_timer_cancel(avr, encoder_timer, (void *)(intptr_t)j);
         int64_t n = enc_target[j] - enc_pos[j];
         if (n < 0)
             n = -n;
-        if (n == 0) {
-            enc_next_cycle[j] = UINT64_MAX;
+        if (n == 0)
             continue;
-        }
         enc_interval[j] = step_cycles / (uint64_t)n;
         if (enc_interval[j] == 0)
             enc_interval[j] = 1;
-        enc_next_cycle[j] = step_start + enc_interval[j] / 2;
+        avr_cycle_timer_register(avr, enc_interval[j] / 2 + 1, encoder_timer, (void *)(intptr_t)j);
     }
 }
 
+static volatile int step_done;
+
+static avr_cycle_count_t step_timer(struct avr_t *a, avr_cycle_count_t when, void *param)
+{
+    (void)a; (void)when; (void)param;
+    step_done = 1;
+    return 0;
+}
+
 /* --- main ------------------------------------------------------------------------------------ */
+/* simavr's default sleep callback waits the sleeping time out on the wall clock; the harness
+ * keeps its own pace (--realtime), so a sleeping AVR just jumps to its next event. */
+static void no_wall_sleep(struct avr_t *a, avr_cycle_count_t how_long)
+{
+    (void)a; (void)how_long;
+}
+
 static int read_full(int fd, void *buf, size_t n)
 {
     uint8_t *p = buf;
@@ -317,7 +346,13 @@ int main(int argc, char **argv)
     avr->frequency = F_CPU_HZ;
     avr->vcc = avr->avcc = avr->aref = 5000;
     avr->log = LOG_ERROR;
+    avr->sleep = no_wall_sleep;
     avr_load_firmware(avr, &fw);
+    /* simavr polls a low external-interrupt pin every cycle in case it is level-triggered, even
+     * when the firmware never selects that mode (it uses INT4 on both edges): a sleeping AVR
+     * would then advance one cycle at a time. */
+    for (uint8_t i = 0; i < 8; i++)
+        avr_extint_set_strict_lvl_trig(avr, i, 0);
 
     /* UART0 <-> pty, with the box-to-host direction through on_uart_out (frame dropping). */
     uart_pty_init(avr, &pty);
@@ -340,6 +375,7 @@ int main(int argc, char **argv)
         drive_pin(&ext_b, pin_b[k], k, 0);
     }
     avr_irq_t *pin_c[8], *adc[3];
+    avr_irq_t *pin_estop = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('E'), 4);
     for (int k = 0; k < 8; k++)
         pin_c[k] = avr_io_getirq(avr, AVR_IOCTL_IOPORT_GETIRQ('C'), k);
     for (int j = 0; j < 3; j++)
@@ -349,7 +385,6 @@ int main(int argc, char **argv)
     fflush(stdout);
 
     const uint64_t step_cycles = (uint64_t)step_us * (F_CPU_HZ / 1000000u);
-    uint64_t step_end = 0;
     double wall0 = wall_s();
     struct plant_reply in;
     memset(&in, 0, sizeof in);
@@ -362,19 +397,19 @@ int main(int argc, char **argv)
             avr_raise_irq(adc[j], in.cs_mv[j]);
             enc_target[j] = in.counts[j];
         }
-        drive_pin(&ext_c, pin_c[7], 7, in.estop ? 1 : 0);
+        drive_pin(&ext_e, pin_estop, 4, in.estop ? 1 : 0);
         drop_pending = in.drop;
         uint64_t step_start = avr->cycle;
-        step_end = step_start + step_cycles;
-        encoder_schedule(step_start, step_cycles);
+        encoder_schedule(step_cycles);
+        step_done = 0;
+        avr_cycle_timer_register(avr, step_cycles, step_timer, NULL);
 
-        while (avr->cycle < step_end) {
-            for (int j = 0; j < 3; j++)
-                while (avr->cycle >= enc_next_cycle[j]) {
-                    encoder_edge(j);
-                    enc_next_cycle[j] = enc_pos[j] == enc_target[j] ? UINT64_MAX : enc_next_cycle[j] + enc_interval[j];
-                }
+        while (!step_done) {
             int state = avr_run(avr);
+            if (avr->pc == 0 && avr->cycle > 16) {
+                resets++;
+                fprintf(stderr, "cosim: the AVR restarted at cycle %llu\n", (unsigned long long)avr->cycle);
+            }
             if (state == cpu_Done || state == cpu_Crashed) {
                 fprintf(stderr, "cosim: the AVR stopped (%s) at cycle %llu, pc 0x%x\n",
                         state == cpu_Done ? "done" : "crashed", (unsigned long long)avr->cycle, avr->pc);
@@ -393,16 +428,21 @@ int main(int argc, char **argv)
         dropped_frames = 0;
         out.rt_cycles = last_rt_cycles;
         out.request_end_cycle = request_end_cycle;
+        out.resets = resets;
         if (write_full(plant_fd, &out, sizeof out) < 0)
             return 0;
         int r = read_full(plant_fd, &in, sizeof in);
         if (r <= 0 || in.quit)
             return 0;
         if (realtime) {
+            /* At most real time, and never a burst to catch up after falling behind (a host
+             * would see the arm jump): a lag is forgiven, not made up. */
             double ahead = (double)avr->cycle / F_CPU_HZ - (wall_s() - wall0);
             if (ahead > 0) {
                 struct timespec ts = {(time_t)ahead, (long)((ahead - (time_t)ahead) * 1e9)};
                 nanosleep(&ts, NULL);
+            } else if (ahead < -0.001) {
+                wall0 -= ahead;               /* in step with the wall clock again from here */
             }
         }
     }

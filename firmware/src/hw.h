@@ -23,8 +23,8 @@ uint8_t hw_amp_fault_mask(void);
 uint8_t hw_switches(void);
 /* Bit j-1: axis j's current has stayed above the over-current threshold. */
 uint8_t hw_overcurrent_mask(void);
-/* 1 kHz input sampling (home-switch debounce, current sense); call every pass. */
-void hw_sample_inputs(uint32_t now_us);
+/* Input sampling (home-switch debounce and current sense at the 1 kHz tick); call every pass. */
+void hw_sample_inputs(void);
 /* Encoder counters (x4 quadrature, updated in the pin-change interrupt). */
 void hw_counts(int32_t out[3]);
 void hw_zero_counts(uint8_t mask);

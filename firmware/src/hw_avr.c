@@ -4,7 +4,7 @@
  *   direction PA0..PA5 (D22..D27)                   -> INA1 INB1 INA2 INB2 INA3 INB3
  *   EN/DIAG   PC0/PC1/PC2 (D37/D36/D35), low = fault
  *   home      PC4/PC5/PC6 (D33/D32/D31), pull-ups
- *   e-stop    PC7 (D30), pull-up: high = the chain is open (pressed or broken)
+ *   e-stop    PE4 (D2, INT4), pull-up: high = the chain is open (pressed or broken)
  *   CS        ADC0/ADC1/ADC2 (A0/A1/A2)
  *   encoders  PB0..PB5 (encoder.c)
  */
@@ -19,7 +19,7 @@
 #define DIR_MASK 0x3Fu
 #define COM_ALL (_BV(COM4A1) | _BV(COM4B1) | _BV(COM4C1))
 #define DIAG_MASK 0x07u
-#define ESTOP_BIT _BV(PC7)
+#define ESTOP_BIT _BV(PE4)
 
 static volatile uint32_t clock_overflows;   /* Timer1 overflows: 32768 us each */
 static int16_t applied[3];                  /* the duty the PWM registers produce [per mille] */
@@ -27,7 +27,6 @@ static uint8_t home_state, home_count[3];
 static uint8_t oc_ms[3], oc_mask;
 static uint16_t cs_adc[3];
 static uint8_t adc_channel;
-static uint32_t last_tick_us;
 
 static volatile uint16_t *const OCR[3] = {&OCR4A, &OCR4B, &OCR4C};
 static const uint8_t COM[3] = {_BV(COM4A1), _BV(COM4B1), _BV(COM4C1)};
@@ -54,9 +53,22 @@ void hw_init(void)
     ICR4 = PWM_TOP;
     hw_outputs_off();
 
-    /* Inputs: DIAG, home and e-stop with pull-ups. */
+    /* Inputs: DIAG and home with pull-ups; the e-stop input with its pull-up and an interrupt on
+     * either edge, which only wakes the main loop (it reads the pin in its next pass). */
     DDRC = 0;
-    PORTC = DIAG_MASK | 0x70 | ESTOP_BIT;
+    PORTC = DIAG_MASK | 0x70;
+    DDRE &= (uint8_t)~ESTOP_BIT;
+    PORTE |= ESTOP_BIT;
+    EICRB = (uint8_t)((EICRB & ~(_BV(ISC41) | _BV(ISC40))) | _BV(ISC40));   /* any logical change */
+    EIFR = _BV(INTF4);
+    EIMSK |= _BV(INT4);
+
+    /* The 1 kHz tick: Timer3 CTC, /64, OCR3A = 249.  Its interrupt wakes the main loop for the
+     * input sampling and the watchdog checks. */
+    TCCR3A = 0;
+    TCCR3B = _BV(WGM32) | _BV(CS31) | _BV(CS30);
+    OCR3A = 249;
+    TIMSK3 = _BV(OCIE3A);
 
     /* The clock: Timer1 normal mode, /8 = 2 MHz. */
     clock_overflows = (uint32_t)(CLOCK_START_US / 32768UL);
@@ -77,6 +89,15 @@ ISR(TIMER1_OVF_vect)
 {
     clock_overflows++;
 }
+
+static volatile uint8_t tick_pending;
+
+ISR(TIMER3_COMPA_vect)
+{
+    tick_pending = 1;
+}
+
+EMPTY_INTERRUPT(INT4_vect)
 
 uint32_t hw_clock_us(void)
 {
@@ -123,7 +144,7 @@ int16_t hw_applied_permille(uint8_t axis)
 
 uint8_t hw_estop_active(void)
 {
-    return (PINC & ESTOP_BIT) != 0;
+    return (PINE & ESTOP_BIT) != 0;
 }
 
 uint8_t hw_amp_fault_mask(void)
@@ -151,12 +172,12 @@ static void sample_adc(void)
     ADCSRA |= _BV(ADSC);
 }
 
-void hw_sample_inputs(uint32_t now_us)
+void hw_sample_inputs(void)
 {
     sample_adc();
-    if ((uint32_t)(now_us - last_tick_us) < 1000u)
+    if (!tick_pending)
         return;
-    last_tick_us = now_us;
+    tick_pending = 0;
     uint8_t closed = (uint8_t)((((PINC >> 4) & 0x07) ^ HOME_ACTIVE_LOW) & 0x07);
     for (uint8_t j = 0; j < 3; j++) {
         uint8_t bit = (uint8_t)(1u << j);

@@ -2,10 +2,13 @@
  *
  * One main loop; each pass: feed the AVR watchdog, read the clock, run the fault checks
  * (box_poll: a trip puts the outputs off in this pass), sample the inputs, then take the
- * received bytes up to the end of at most one frame and answer it.  Interrupts: the encoders
- * (PCINT0), UART0 receive and transmit, the clock's overflow. */
+ * received bytes up to the end of at most one frame and answer it; then sleep (idle mode)
+ * until the next interrupt unless a byte is waiting.  Interrupts: the encoders (PCINT0),
+ * UART0 receive and transmit, the clock's overflow, the 1 kHz tick (Timer3) and the e-stop
+ * input (INT4), the last two only to wake the loop. */
 #include <avr/interrupt.h>
 #include <avr/io.h>
+#include <avr/sleep.h>
 #include <avr/wdt.h>
 
 #include "box.h"
@@ -80,7 +83,7 @@ int main(void)
         wdt_reset();
         uint32_t now = hw_clock_us();
         box_poll(&box, now);
-        hw_sample_inputs(now);
+        hw_sample_inputs();
         /* a reply must fit before the next request is taken: backpressure instead of lost replies */
         int8_t len = uart_tx_free() >= WIRE_MAX_FRAME ? receive_frame() : 0;
         if (len > 0) {
@@ -88,5 +91,16 @@ int main(void)
             uint8_t m = wire_encode_frame(reply, n, out);
             uart_write(out, m);
         }
+        /* Sleep until an interrupt; checking for a waiting byte with interrupts off and sleeping
+         * right after sei (which takes effect after the next instruction) loses no wake-up. */
+        cli();
+        if (!uart_rx_pending() || uart_tx_free() < WIRE_MAX_FRAME) {
+            set_sleep_mode(SLEEP_MODE_IDLE);
+            sleep_enable();
+            sei();
+            sleep_cpu();
+            sleep_disable();
+        }
+        sei();
     }
 }

@@ -54,6 +54,11 @@ uint8_t uart_getc(uint8_t *b)
     return 1;
 }
 
+uint8_t uart_rx_pending(void)
+{
+    return rx_tail != rx_head;
+}
+
 uint8_t uart_tx_free(void)
 {
     return (uint8_t)((tx_tail - tx_head - 1) & (TX_SIZE - 1));

@@ -8,6 +8,8 @@ void uart_init(void);
 uint8_t uart_getc(uint8_t *b);
 /* Queue bytes for sending; returns 0 (nothing queued) if they do not fit. */
 uint8_t uart_write(const uint8_t *data, uint8_t len);
+/* A received byte is waiting. */
+uint8_t uart_rx_pending(void);
 /* Free bytes in the transmit buffer. */
 uint8_t uart_tx_free(void);
 #endif

@@ -26,7 +26,8 @@ F_CPU_HZ = 16_000_000
 RESPONSE_CYCLES = 5 + 3
 LONGEST_INSTRUCTION_CYCLES = 5
 #: Vector numbers on the ATmega2560 (datasheet table 14-1, counted from RESET = 0).
-VECTOR_NAMES = {9: "PCINT0 (encoders)", 20: "TIMER1_OVF (clock)", 25: "USART0_RX", 26: "USART0_UDRE"}
+VECTOR_NAMES = {5: "INT4 (e-stop wake-up)", 9: "PCINT0 (encoders)", 20: "TIMER1_OVF (clock)",
+                25: "USART0_RX", 26: "USART0_UDRE", 32: "TIMER3_COMPA (1 kHz tick)"}
 ENCODER_VECTOR = 9
 #: Motor and encoder figures (shared/design/scorbot-hardware.md 1-2): no-load 5900 rpm at 12.5 V,
 #: 80 counts per motor revolution at x4; the box can put the full 24 V on a motor.
