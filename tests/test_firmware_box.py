@@ -16,14 +16,15 @@ from support.firmware_link import FirmwareLink
 
 pytestmark = pytest.mark.firmware
 
-#: docs/hardware-box.md "Reaction times": a fault input (e-stop chain, EN/DIAG) or an ESTOP
-#: request puts every PWM output low within one main-loop pass; 500 us bounds the longest pass
-#: (one frame decoded and answered with the encoders at full speed) with margin.
+#: docs/hardware-box.md "Reaction times".  One main-loop pass (a frame decoded and answered, the
+#: encoders at full speed) is bounded by 500 us with margin.  The e-stop input (INT4) and a
+#: request wake the sleeping loop at once; the EN/DIAG lines, the current sense and the watchdog
+#: deadline are looked at in the pass that the 1 kHz tick wakes at the latest.
 PASS_BOUND_US = 500
-#: The watchdog trips between timeout and timeout + one pass after the last COMMAND.
-#: Over-current: OVERCURRENT_MS (20) consecutive 1 kHz samples above the threshold, plus the ADC's
-#: round of three channels (0.35 ms) and one sample period.
-OVERCURRENT_BOUND_US = 20_000 + 2_000 + PASS_BOUND_US
+TICK_US = 1000
+#: Over-current: OVERCURRENT_MS (20) consecutive tick samples above the threshold, the first up
+#: to a tick after the change, plus the ADC's round of three channels (0.35 ms) and one pass.
+OVERCURRENT_BOUND_US = 20_000 + TICK_US + 350 + PASS_BOUND_US
 #: The current-sense voltage of 5.3 A (the firmware's threshold) at 0.14 V/A [mV].
 CS_THRESHOLD_MV = 742
 
@@ -128,12 +129,12 @@ def test_zero_resets_only_the_masked_counters(link):
 
 # -- the box's rules and their timing -----------------------------------------------------------
 
-def test_silent_host_trips_the_watchdog_within_its_timeout_plus_one_pass(link):
+def test_silent_host_trips_the_watchdog_within_its_timeout_a_tick_and_a_pass(link):
     drive(link, watchdog_ms=50)
     last_command = link.box.request_end_cycle
     link.wait_avr_s(0.1)
     off_us = us(max(link.box.pwm_off_cycle) - last_command)
-    assert 50_000 <= off_us <= 50_000 + PASS_BOUND_US
+    assert 50_000 <= off_us <= 50_000 + TICK_US + PASS_BOUND_US
     st = link.request(wire.Read())
     assert st.status & wire.STATUS_WATCHDOG_TRIPPED and not st.status & wire.STATUS_ENABLED_MASK
     assert st.duty == (0, 0, 0)
@@ -176,12 +177,12 @@ def test_estop_request_zeroes_the_pwm_in_the_same_pass(link):
     assert off_us <= PASS_BOUND_US
 
 
-def test_amplifier_fault_latches_and_zeroes_the_pwm_within_one_pass(link):
+def test_amplifier_fault_latches_and_zeroes_the_pwm_within_a_tick_and_a_pass(link):
     drive(link)
     link.sim.faults.amplifier_fault = True
     link.wait_avr_s(0.01)
     off_us = us(max(link.box.pwm_off_cycle) - link.box.input_changed_cycle["amp"])
-    assert 0 <= off_us <= PASS_BOUND_US
+    assert 0 <= off_us <= TICK_US + PASS_BOUND_US
     assert link.request(wire.Clear()).status == wire.STATUS_AMPLIFIER_FAULT, "kept while present"
     link.sim.faults.amplifier_fault = False
     link.wait_avr_s(0.005)

@@ -14,8 +14,9 @@
  *     pwm_off_cycle[3] cycle of the last falling edge of the drive (the present cycle while
  *                     the drive is on): "the PWM stopped at"
  *     dropped         frames taken off the box-to-host wire since the last report
- *     rt_cycles       last request-to-reply time: first request byte into the UART to the
- *                     reply's 0x00 out of it
+ *     rt_cycles       last request-to-reply time: the request's 0x00 into the UART to the
+ *                     reply's 0x00 out of it (simavr's pty part feeds host bytes in bursts once
+ *                     per millisecond of AVR time, so the request's own first byte says little)
  *     request_end_cycle  cycle at which the last request's 0x00 went into the UART
  *     resets          times the AVR restarted at address 0 (its watchdog, a crash) so far
  *   plant -> harness  (struct plant_reply, 28 bytes)
@@ -166,7 +167,7 @@ static void on_uart_out(struct avr_irq_t *irq, uint32_t value, void *param)
     if (value != 0)
         return;
     if (tx_len > 1) {
-        last_rt_cycles = (uint32_t)(avr->cycle - rx_frame_start_cycle);
+        last_rt_cycles = (uint32_t)(avr->cycle - request_end_cycle);
         if (drop_pending != 0) {
             dropped_frames++;
             if (drop_pending > 0)

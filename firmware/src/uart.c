@@ -15,8 +15,8 @@ volatile uint16_t uart_rx_overruns;
 
 void uart_init(void)
 {
+    UCSR0A = _BV(U2X0);                                   /* first: the rate is taken at the UBRR write */
     UBRR0 = (uint16_t)(F_CPU / (8UL * BAUD_RATE) - 1);   /* U2X: 16 MHz / 8 / 1 Mbaud - 1 = 1 */
-    UCSR0A = _BV(U2X0);
     UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);                   /* 8N1 */
     UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
 }
