@@ -5,12 +5,15 @@ far, but no result.json.  :func:`close_interrupted_runs` writes one for each suc
 that no live process is recording into (daemon/locks.py): ``end_reason`` "interrupted", the
 samples saved, the loop time and cycle of the last saved record, ``cut_short_at_s`` (the last
 record's time after the run's first record [s]) and the indices over the saved trajectory
-records.  ``scorbotctl runs``, ``report`` and the figures show "cut short at t = ..." beside
+records.  A chunk it cannot read (cut off by the kill: older runs, written before chunks were
+renamed into place) is renamed ``*.unreadable`` and named in the result, so the rest can be
+read back.  ``scorbotctl runs``, ``report`` and the figures show "cut short at t = ..." beside
 such a run's indices (daemon/run_outcome.py).
 """
 from __future__ import annotations
 
 import datetime as _dt
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -51,6 +54,11 @@ def close_interrupted_runs(run_root: Path, *, now: _dt.datetime | None = None) -
             log.warning("run_not_closed", run=str(d), error=str(exc),
                         detail="a run without result.json could not be closed as interrupted")
             continue
+        for name in result["unreadable_chunks"]:   # kept, but out of load_run's way: report reads the rest
+            try:
+                (d / name).rename(d / f"{name}.unreadable")
+            except OSError:
+                pass
         for tmp in d.glob("*.tmp"):        # a write the kill cut off
             try:
                 tmp.unlink()
@@ -74,6 +82,7 @@ def interrupted_result(run_dir: Path, *, now: _dt.datetime | None = None) -> dic
     if header.get("format") != FORMAT_VERSION:
         raise TelemetryError(f"{run_dir}: header format {header.get('format')!r}, this version reads {FORMAT_VERSION}")
     t_s, cycles, e2, s2, unreadable = [], [], [], [], []
+    notes: list[str] = []
     for f in sorted(run_dir.glob("telemetry-*.npz")):
         try:
             with np.load(f, allow_pickle=False) as z:
@@ -82,14 +91,14 @@ def interrupted_result(run_dir: Path, *, now: _dt.datetime | None = None) -> dic
                 sel = z["phase"] == PHASE_TRAJECTORY
                 e2.append(z["e"][sel])
                 s2.append(z["s"][sel])
-        except (OSError, ValueError, KeyError) as exc:
-            unreadable.append(f"{f.name}: {exc}")
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
+            unreadable.append(f.name)
+            notes.append(f"{f.name} unreadable ({exc}): renamed {f.name}.unreadable, not counted")
     t = np.concatenate(t_s) if t_s else np.zeros(0)
     cyc = np.concatenate(cycles) if cycles else np.zeros(0, dtype=np.int64)
     e = np.concatenate(e2) if e2 else np.zeros((0, 3))
     s = np.concatenate(s2) if s2 else np.zeros((0, 3))
     indices = None
-    notes = []
     if len(e):
         try:
             indices = quality_indices(e, s).as_dict()

@@ -35,6 +35,7 @@ import queue
 import re
 import threading
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -734,7 +735,7 @@ def load_run(path: str | Path) -> Run:
         try:
             with np.load(f, allow_pickle=False) as z:
                 chunk = {name: z[name] for name in z.files}
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, zipfile.BadZipFile) as exc:   # a truncated .npz is a BadZipFile
             raise TelemetryError(f"{f}: cannot read the chunk: {exc}") from exc
         missing = sorted(set(FIELDS) - set(chunk))
         if missing:

@@ -162,3 +162,55 @@ def test_the_operators_view_of_a_result():
     assert cut_short_note({"end_reason": "finished"}) is None
     assert cli_format.format_telemetry({"degraded": False, "records_dropped": 0}) == "ok"
 
+
+
+def _recorded_run(tmp_path, chunks: int):
+    """A run directory as a killed daemon leaves it: header.json and ``chunks`` chunk files of 50
+    records (trajectory phase), no result.json; and its still-open session."""
+    import numpy as np
+
+    from daemon.telemetry import PHASE_TRAJECTORY, TelemetryWriter
+
+    writer = TelemetryWriter(tmp_path, chunk_cycles=50, buffer_cycles=200)
+    session = writer.begin("short", "pd", {}, k=0, m=0)
+    for i in range(chunks * 50):
+        session.record({"t_s": 0.5 + 0.01 * i, "cycle": 100 + i, "phase": PHASE_TRAJECTORY,
+                        "e": np.full(3, 0.001 * (i % 7)), "s": np.full(3, 0.002)})
+    return session
+
+
+def test_a_run_without_result_is_closed_as_interrupted_unless_someone_records_into_it(tmp_path):
+    from daemon.interrupted_runs import close_interrupted_runs
+
+    session = _recorded_run(tmp_path, chunks=3)
+    assert close_interrupted_runs(tmp_path) == []            # locked: its daemon is still recording
+    session.release_dir_lock()                               # as the kernel does when it dies
+    chunk = sorted(session.run_dir.glob("telemetry-*.npz"))[-1]
+    chunk.write_bytes(chunk.read_bytes()[:100])              # a write the kill cut off
+    (session.run_dir / "telemetry-0003.npz.tmp").write_bytes(b"half")
+    with capture_logs() as logs:
+        [closed] = close_interrupted_runs(tmp_path)
+    result = closed.result
+    assert result["end_reason"] == "interrupted" and result["samples"] == 100
+    assert result["last_record_cycle"] == 199 and result["cut_short_at_s"] == pytest.approx(0.99)
+    assert result["unreadable_chunks"] == ["telemetry-0002.npz"]
+    assert (session.run_dir / "telemetry-0002.npz.unreadable").exists()     # kept, out of the way
+    assert result["indices"] is not None and not list(session.run_dir.glob("*.tmp"))
+    assert load_run(session.run_dir).result == result      # on disk
+    assert [e["event"] for e in logs] == ["run_cut_short"] and logs[0]["run"] == str(session.run_dir)
+    assert cut_short_note(result) == "cut short at t = 0.99 s (100 samples saved)"
+    assert close_interrupted_runs(tmp_path) == []            # closed once
+    from daemon.telemetry import list_runs
+
+    [summary] = list_runs(tmp_path)
+    assert summary.end_reason == "interrupted" and summary.note == cut_short_note(result)
+
+
+def test_load_run_names_a_truncated_chunk_instead_of_raising_a_zip_error(tmp_path):
+    from daemon.telemetry import TelemetryError
+
+    session = _recorded_run(tmp_path, chunks=1)
+    [chunk] = session.run_dir.glob("telemetry-*.npz")
+    chunk.write_bytes(chunk.read_bytes()[:100])
+    with pytest.raises(TelemetryError, match="telemetry-0000.npz: cannot read the chunk"):
+        load_run(session.run_dir)
