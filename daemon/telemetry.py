@@ -45,7 +45,7 @@ import numpy as np
 import structlog
 
 from controller.indices import QualityIndices, quality_indices
-from daemon.locks import lock_directory, unlock
+from daemon.locks import directory_in_use, lock_directory, unlock
 from daemon.run_outcome import cut_short_note, telemetry_problem
 
 log = structlog.get_logger("scorbotd.telemetry")
@@ -798,7 +798,11 @@ def list_runs(run_root: str | Path) -> list[RunSummary]:
                 result = read_json(d / "result.json")
             except TelemetryError:
                 result = None
-        note = (cut_short_note(result) or telemetry_problem(result)) if result else None
+        if result is not None:
+            note = cut_short_note(result) or telemetry_problem(result)
+        else:
+            note = ("recording now" if directory_in_use(d) else
+                    "no result.json: its daemon ended without one (closed as cut short at its next start)")
         out.append(RunSummary(d, str(header.get("trajectory", "?")), str(header.get("controller", "?")),
                               str(header.get("start_time", "")), result.get("end_reason") if result else None,
                               result.get("samples") if result else None, note))

@@ -214,3 +214,14 @@ def test_load_run_names_a_truncated_chunk_instead_of_raising_a_zip_error(tmp_pat
     chunk.write_bytes(chunk.read_bytes()[:100])
     with pytest.raises(TelemetryError, match="telemetry-0000.npz: cannot read the chunk"):
         load_run(session.run_dir)
+
+
+def test_runs_lists_a_run_that_records_now_apart_from_one_its_daemon_left(tmp_path):
+    from daemon.telemetry import list_runs
+
+    session = _recorded_run(tmp_path, chunks=1)
+    [summary] = list_runs(tmp_path)
+    assert summary.end_reason is None and summary.note == "recording now"
+    session.release_dir_lock()
+    [summary] = list_runs(tmp_path)
+    assert summary.end_reason is None and "closed as cut short at its next start" in summary.note
