@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING, Any, Literal, get_type_hints
 
 from config.files import read_yaml, shipped
 from config.schema import ConfigError, build, spec, to_plain
-from controller.arm import ArmConfig, Geometry
+from controller.arm import ArmConfig, Geometry, Motors
 
 if TYPE_CHECKING:
     from controller.factory import ControllersConfig
@@ -97,6 +97,14 @@ class _EntryFile:
     arm: str = spec(doc="the arm file")
     driver: DriverRef = spec(doc="the driver")
     controllers: dict[str, str] = spec(default_factory=dict, doc="controller name -> its YAML file")
+    motor_direction: tuple[int, int, int] | None = spec(
+        None, doc="this arm's motor wiring, +1/-1 per joint (null: the arm file's motors.direction); "
+                  "scorbotctl commission --write sets it")
+
+    def __post_init__(self) -> None:
+        if self.motor_direction is not None and any(
+                isinstance(d, bool) or d not in (-1, 1) for d in self.motor_direction):
+            raise ValueError(f"motor_direction = {list(self.motor_direction)}: each entry must be +1 or -1")
 
 
 @dataclass(frozen=True)
@@ -287,9 +295,13 @@ def _build_tree(tree: Mapping[str, Any], source: str) -> ServiceConfig:
     safety = build(SafetyConfig, sections["safety"], source=source, key="safety")
     service = build(ServiceSection, sections["service"], source=source, key="service")
     arm = build(ArmConfig, read_yaml(head.arm), source=head.arm)
+    if head.motor_direction is not None:    # the deployment's wiring over the arm file's default
+        arm = dataclasses.replace(arm, motors=Motors(head.motor_direction))
     driver_options = _driver_options(head.driver, arm, source, override)
     controllers = _controllers(head.controllers, source)
-    sources = {"entry": source, "arm": head.arm, "driver_options": head.driver.options or "<defaults>",
+    sources = {"entry": source, "arm": head.arm,
+               "motor_direction": source if head.motor_direction is not None else head.arm,
+               "driver_options": head.driver.options or "<defaults>",
                **{f"controllers.{k}": v for k, v in head.controllers.items()}}
     return ServiceConfig(arm, head.driver.name, driver_options, controllers, loop, safety, service, sources)
 

@@ -65,6 +65,26 @@ class Encoders:
 
 
 @dataclass(frozen=True)
+class Motors:
+    """Motor polarity: which way a positive device output turns each joint.
+
+    The serial box and the CAN DAQ apply no sign (docs/protocol-serial.md, docs/protocol-can.md):
+    a positive duty or DAC voltage puts the positive side on the motor's + terminal, and which
+    way that turns the joint is the arm's wiring.  ``direction[j]`` is +1 when a positive device
+    output drives joint j toward a positive angle (the paper's frame), -1 when it drives it toward
+    a negative one.  Every driver applies it in one place (``drivers.base.Driver.to_device_u``);
+    ``scorbotctl commission`` measures it and ``--write`` records it in the deployment file.
+    """
+
+    direction: tuple[int, int, int] = spec((1, 1, 1), doc="+1 or -1: sign of the joint motion for a positive "
+                                                         "device output (duty, DAC voltage)")
+
+    def __post_init__(self) -> None:
+        if any(isinstance(d, bool) or d not in (-1, 1) for d in self.direction):
+            raise ValueError("motors.direction entries must be +1 or -1")
+
+
+@dataclass(frozen=True)
 class Homing:
     """Home microswitches and the homing procedure (scorbot-hardware.md section 4)."""
 
@@ -96,4 +116,5 @@ class ArmConfig:
     geometry: Geometry = field(default_factory=Geometry)
     limits: JointLimits = field(default_factory=JointLimits)
     encoders: Encoders = field(default_factory=Encoders)
+    motors: Motors = field(default_factory=Motors)
     homing: Homing = field(default_factory=Homing)

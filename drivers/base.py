@@ -101,6 +101,15 @@ def driver_options(cls: type[OptionsT], options: Mapping[str, Any] | OptionsT | 
     return build(cls, dict(options or {}), source=f"{driver_name} driver options")
 
 
+#: The period a driver assumes until the loop tells it its own (set_cycle_period) [s].
+DEFAULT_CYCLE_PERIOD_S = 0.01
+#: A reply deadline derived from the period is this fraction of it: with three tries a failed
+#: call lasts about 1.2 periods, and the loop's miss tolerance (safety.driver_miss_span_s) rides
+#: out a call or two that fail on a loaded host (docs/drivers.md "Deadlines").
+REPLY_DEADLINE_FRACTION = 0.4
+#: The shortest derived deadline [s] (a fast loop must still leave a USB round trip time).
+MIN_REPLY_DEADLINE_S = 0.001
+
 #: A command that powers everything off.
 SAFE_COMMAND = Command()
 
@@ -141,6 +150,10 @@ class Driver(ABC):
         self.clock = clock or time.monotonic
         self.stats = DriverStats()
         self._open = False
+        #: a motor direction other than +1 somewhere (else the sign is skipped: the loopback hot path)
+        self._motor_flip = tuple(arm.motors.direction) != (1, 1, 1)
+        #: the control loop's period [s], for deadlines derived from it (set_cycle_period)
+        self.cycle_period_s = DEFAULT_CYCLE_PERIOD_S
 
     # -- lifecycle ----------------------------------------------------------------------------
     @property
@@ -213,6 +226,49 @@ class Driver(ABC):
         """Saturate u to ``u_limit``; a non-finite entry becomes 0 (never full output)."""
         lim = self.u_limit
         return clamp_finite(float(u[0]), lim[0]), clamp_finite(float(u[1]), lim[1]), clamp_finite(float(u[2]), lim[2])
+
+    # -- motor polarity: the one place every driver applies it ----------------------------------
+    def to_device_u(self, u: Sequence[float]) -> Vec3:
+        """The device's output [-] for the controller's u: ``clamp_u(u)`` times the arm's motor
+        direction (``arm.motors.direction``: +1 where a positive device output turns the joint
+        toward a positive angle).  Every driver converts u with this, nothing else flips signs."""
+        clamped = self.clamp_u(u)
+        if not self._motor_flip:
+            return clamped
+        d = self.arm.motors.direction
+        return clamped[0] * d[0], clamped[1] * d[1], clamped[2] * d[2]
+
+    def from_device_u(self, output: Sequence[float]) -> Vec3:
+        """The inverse of :meth:`to_device_u`'s sign: what the device applies, in the controller's u."""
+        if not self._motor_flip:
+            return float(output[0]), float(output[1]), float(output[2])
+        d = self.arm.motors.direction
+        return float(output[0]) * d[0], float(output[1]) * d[1], float(output[2]) * d[2]
+
+    # -- timing -------------------------------------------------------------------------------------
+    def set_cycle_period(self, period_s: float) -> None:
+        """The control loop's period [s]: drivers derive their reply deadlines from it
+        (:data:`REPLY_DEADLINE_FRACTION` of it, unless an option sets the deadline explicitly).
+        The loop calls it before :meth:`open`.
+
+        Raises:
+            ValueError: ``period_s`` is not a positive finite number.
+        """
+        if not (isinstance(period_s, (int, float)) and math.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"cycle period must be a positive number of seconds, got {period_s!r}")
+        self.cycle_period_s = float(period_s)
+
+    def timeout_settings(self) -> str:
+        """The options that set this driver's deadlines and their values now, for the text of a
+        driver_timeout fault ("" for a driver without deadlines)."""
+        return ""
+
+    def reply_deadline_s(self, configured_s: float | None) -> float:
+        """One reply's deadline [s]: ``configured_s`` when set, else :data:`REPLY_DEADLINE_FRACTION`
+        of the loop period (at least :data:`MIN_REPLY_DEADLINE_S`)."""
+        if configured_s is not None:
+            return configured_s
+        return max(MIN_REPLY_DEADLINE_S, REPLY_DEADLINE_FRACTION * self.cycle_period_s)
 
 
 def floats3(v: Any) -> Vec3:

@@ -117,7 +117,7 @@ class LoopbackDriver(Driver):
         counts, switches, estop_input, enabled, faults, t, applied, qd = sim.sample()
         self.stats.cycles += 1
         return Feedback(q_rad=self.counts_to_rad(counts), counts=counts, home_switch=switches, estop_input=estop_input,
-                        enabled=enabled, faults=faults, device_time_s=t, output=applied,
+                        enabled=enabled, faults=faults, device_time_s=t, output=self.from_device_u(applied),
                         qd_rad_s=qd if self.options.report_velocity else None,
                         referenced=self.options.sim.absolute_encoders)
 
@@ -136,7 +136,7 @@ class LoopbackDriver(Driver):
             sim.estop()
             self._pending.clear()
             return
-        u = self.clamp_u(command.u)
+        u = self.to_device_u(command.u)
         if not command.enable:
             sim.set_enabled(False)
             self._pending.clear()

@@ -69,6 +69,13 @@ class SimArmOptions:
     overcurrent_u: float = spec(0.6, gt=0.0, le=1.0,
                                 doc="|u| above this on a stalled joint (locked rotor or end stop) ...")
     overcurrent_after_s: float = spec(0.3, gt=0.0, le=60.0, doc="... for this long latches 'overcurrent'")
+    motor_direction: tuple[int, int, int] = spec((1, 1, 1),
+                                                 doc="the wiring: +1 where a positive device output drives the "
+                                                     "joint toward a positive angle, -1 where it drives it back")
+
+    def __post_init__(self) -> None:
+        if any(isinstance(d, bool) or d not in (-1, 1) for d in self.motor_direction):
+            raise ValueError("motor_direction entries must be +1 or -1")
 
     @property
     def step_s(self) -> float:
@@ -212,7 +219,8 @@ class SimArm:
         self._offset = [0, 0, 0] if options.absolute_encoders else list(self._raw_counts())
         self._held = [r - o for r, o in zip(self._raw_counts(), self._offset)]
         self._requested = [0.0, 0.0, 0.0]
-        self._applied = [0.0, 0.0, 0.0]
+        self._applied = [0.0, 0.0, 0.0]      # the device output (duty / DAC scale), before the wiring
+        self._wiring = np.array(options.motor_direction, dtype=np.float64)   # device output -> joint drive
         self._enabled = False
         self._latched: set[str] = set()
         self._last_feed_s = self._t
@@ -481,7 +489,7 @@ class SimArm:
         n = max(1, math.ceil(span_s / self._step_s - 1e-9))
         dt = span_s / n
         x = np.array(self._q + self._qd, dtype=np.float64)
-        u = np.array(self._applied, dtype=np.float64)
+        u = np.array(self._applied, dtype=np.float64) * self._wiring
         while n > 0:
             stalled = self.faults.stalled
             if stalled[0] or stalled[1] or stalled[2]:
@@ -500,7 +508,7 @@ class SimArm:
             if taken < 0:
                 x = np.array(self._constrain(tuple(out[:6].tolist()), tuple(out[6:].tolist()), dt),
                              dtype=np.float64)
-                u = np.array(self._applied, dtype=np.float64)  # an over-current trip zeroes the output at once
+                u = np.array(self._applied, dtype=np.float64) * self._wiring  # an over-current trip zeroes it at once
             else:
                 x = out[6:]
             n -= steps
@@ -517,10 +525,10 @@ class SimArm:
                 q[j], qd[j] = q0[j], 0.0
             elif q[j] <= self._lo[j]:
                 q[j], qd[j] = self._lo[j], max(0.0, qd[j])
-                stalled[j] = self._applied[j] < 0.0
+                stalled[j] = self._applied[j] * self._wiring[j] < 0.0
             elif q[j] >= self._hi[j]:
                 q[j], qd[j] = self._hi[j], min(0.0, qd[j])
-                stalled[j] = self._applied[j] > 0.0
+                stalled[j] = self._applied[j] * self._wiring[j] > 0.0
         self._check_overcurrent(stalled, dt)
         return (*q, *qd)
 
