@@ -15,7 +15,7 @@ Retries re-send a request whose reply only was lost; every request is harmless t
 READ, COMMAND, ENABLE, ESTOP and SET_WATCHDOG set levels; CLEAR clears only latches whose cause is
 gone and enables nothing; ZERO re-zeroes a few milliseconds later, moving the zero by the joint's
 motion in between (homing zeroes at the back-off speed: 0.02 rad/s x 2 x 3 ms, under one count).  ``u`` -> duty per mille:
-``round(clamp_u(u) * duty_permille_per_u)`` limited to ``+-duty_limit_permille``.
+``round(to_device_u(u) * duty_permille_per_u)`` (the motor direction applied) limited to ``+-duty_limit_permille``.
 
 Deadlines use the monotonic wall clock, not the injected ``clock``: the box is real hardware and
 answers in real time.  pyserial is imported in :meth:`~ScorbotSerialDriver.open` only.
@@ -41,7 +41,9 @@ class SerialBoxOptions:
 
     port: str = spec(doc="device path (/dev/ttyACM0, /dev/serial/by-id/...) or any pyserial URL")
     baudrate: int = spec(1_000_000, gt=0, le=20_000_000, doc="UART baud rate (ignored by USB CDC-ACM)")
-    reply_timeout_s: float = spec(0.003, gt=0.0, le=1.0, doc="deadline of one reply, within the cycle [s]")
+    reply_timeout_s: float | None = spec(None, gt=0.0, le=1.0,
+                                         doc="deadline of one reply [s]; null: a fraction of the loop period "
+                                             "(drivers.base.REPLY_DEADLINE_FRACTION)")
     open_timeout_s: float = spec(0.5, gt=0.0, le=10.0,
                                  doc="deadline of the INFO reply to HELLO at open (a USB box may still boot) [s]")
     max_consecutive_misses: int = spec(3, ge=1, le=100, doc="missed replies in a row that raise TimeoutError")
@@ -98,15 +100,29 @@ class ScorbotSerialDriver(Driver):
         #: why the last close could not power off or release the port cleanly (None: it could)
         self.close_error: str | None = None
         self._serial: Any = None
-        self._parser = wire.FrameParser()
+        self._parser = wire.FrameParser(on_reject=self._on_reject)
         self._inbox: deque[wire.Message] = deque()
         self._seq = 0
         self._enable_requested: bool | None = False   # None: unknown (an ENABLE went unanswered)
         self._last_state: wire.State | None = None
         self._stale_replies = 0
+        self._in_doubt = False        # a call failed: replies may be in flight, resync before the next
+        self._port_lost = False       # the port failed while open: clear_faults reopens it
+        self._last_reject: str | None = None
+        self._resyncs = 0
+        self._reopens = 0
+        self._poll_s = 0.0005
+
+    def timeout_settings(self) -> str:
         o = self.options
-        # how long one blocking read may wait: bounds the overshoot past a deadline
-        self._poll_s = max(0.0005, min(o.reply_timeout_s / 4.0, 0.005))
+        derived = "" if o.reply_timeout_s is not None else " (derived from the period)"
+        return (f"driver options reply_timeout_s = {self.reply_timeout_s:g} s{derived}, "
+                f"max_consecutive_misses = {o.max_consecutive_misses}")
+
+    @property
+    def reply_timeout_s(self) -> float:
+        """The deadline of one reply [s]: the option, or a fraction of the loop period."""
+        return self.reply_deadline_s(self.options.reply_timeout_s)
 
     @property
     def u_limit(self) -> Vec3:
@@ -124,6 +140,9 @@ class ScorbotSerialDriver(Driver):
     def open(self) -> None:
         """Open the port, check the box (HELLO -> INFO), set its watchdog, power everything off.
 
+        A box that refuses ENABLE 0 with ERROR 4 (it still holds a latch, e.g. the watchdog of a
+        daemon that crashed) opens: its axes are off, and the first STATE names the latch.
+
         Raises:
             ValueError: pyserial rejects the port URL or a port setting (naming the port).
             DriverIOError: the port cannot be opened, or the device is not a protocol-1 box with
@@ -132,9 +151,16 @@ class ScorbotSerialDriver(Driver):
         """
         if self._open:
             return
+        self._connect()
+        self._open = True
+
+    def _connect(self) -> None:
+        """Open the port and shake hands; on any failure the port is closed again."""
         import serial  # the driver's library, imported on open only
 
         o = self.options
+        # how long one blocking read may wait: bounds the overshoot past a deadline
+        self._poll_s = max(0.0005, min(self.reply_timeout_s / 4.0, 0.005))
         try:
             # exclusive: a second process opening the box would interleave commands to the arm
             port = serial.serial_for_url(o.port, baudrate=o.baudrate, timeout=self._poll_s,
@@ -152,20 +178,21 @@ class ScorbotSerialDriver(Driver):
             self._send(b"\x00")  # ends any partial frame the box holds
             self.info = self._check_info(self._request(wire.Hello(), timeout_s=o.open_timeout_s))
             self._request(wire.SetWatchdog(o.watchdog_ms))
-            self._request(wire.Enable(0))
+            self._request(wire.Enable(0), refusal_ok=True)
             self._enable_requested = False
         except BaseException:
             self._close_port()
             raise
-        self._open = True
+        self._port_lost = self._in_doubt = False
 
     def close(self) -> None:
         """Best effort ENABLE 0, then close the port.  Safe to call twice."""
         if self._serial is None:
+            self._open = self._port_lost = False
             return
         try:
             if self._open:
-                self._request(wire.Enable(0))
+                self._request(wire.Enable(0), refusal_ok=True)
         except (OSError, TimeoutError) as exc:  # best effort: the link may be the reason we close
             self.close_error = str(exc)
         finally:
@@ -204,7 +231,7 @@ class ScorbotSerialDriver(Driver):
             self._enable_requested = None
             self._request(wire.Enable(wire.AXIS_MASK_ALL if want else 0), refusal_ok=True)
             self._enable_requested = want
-        u = self.clamp_u(command.u) if want else (0.0, 0.0, 0.0)
+        u = self.to_device_u(command.u) if want else (0.0, 0.0, 0.0)
         self._request(wire.Command(self.duty_permille(u)))
 
     def duty_permille(self, u: Sequence[float]) -> tuple[int, int, int]:
@@ -215,7 +242,23 @@ class ScorbotSerialDriver(Driver):
 
     # -- explicit device operations -------------------------------------------------------------
     def clear_faults(self) -> None:
-        """CLEAR: the box clears the latches whose cause is gone and enables nothing."""
+        """CLEAR: the box clears the latches whose cause is gone and enables nothing.
+
+        When the port failed while open (the box was unplugged), the port is opened again first
+        (the same path: a udev name follows the box to its new device node) and the box checked
+        as at :meth:`open`, its axes off.
+
+        Raises:
+            DriverIOError: the port is still gone (naming it and why), or the link failed.
+            DriverTimeout: the box does not answer.
+        """
+        if self._port_lost and self._open:
+            try:
+                self._connect()
+            except DriverIOError as exc:
+                raise DriverIOError(f"the box is still gone ({exc}); plug it in, then reset again") from exc
+            self._reopens += 1
+            self.stats.extra["reopens"] = self._reopens
         self._request(wire.Clear())
 
     def zero_encoders(self, joints: Sequence[int]) -> None:
@@ -235,30 +278,72 @@ class ScorbotSerialDriver(Driver):
     def _request(self, msg: wire.Message, *, timeout_s: float | None = None,
                  refusal_ok: bool = False) -> wire.Message:
         """Send ``msg`` with a fresh seq and return its reply (STATE or INFO, or ERROR 4 when
-        ``refusal_ok``), retrying misses."""
+        ``refusal_ok``), retrying misses.  After a call that failed, the link is resynchronised
+        first (:meth:`_resync`)."""
         if self._serial is None:
+            if self._port_lost:
+                raise DriverIOError(f"{self.options.port}: the serial box port failed earlier; "
+                                    "scorbotctl reset opens it again once the box is back")
             raise DriverIOError(f"{self.options.port}: scorbot-serial driver is not open")
+        if self._in_doubt and not isinstance(msg, wire.Hello):
+            self._resync()
         o = self.options
-        timeout_s = o.reply_timeout_s if timeout_s is None else timeout_s
+        timeout_s = self.reply_timeout_s if timeout_s is None else timeout_s
+        self._last_reject = None
+        rejected_before = self._parser.stats.dropped
         for attempt in range(o.max_consecutive_misses):
             self._seq = (self._seq + 1) & 0xFF
             out = dataclasses.replace(msg, seq=self._seq)
             self._send((b"\x00" if attempt else b"") + out.encode())
-            reply = self._await_reply(self._seq, time.monotonic() + timeout_s)
+            reply = self._await_reply(self._seq, time.monotonic() + timeout_s, isinstance(msg, wire.Hello))
             if reply is not None:
                 return self._check_reply(out, reply, refusal_ok)
             self.stats.timeouts += 1
             if attempt + 1 < o.max_consecutive_misses:
                 self.stats.retries += 1
-        raise DriverTimeout(f"{o.port}: no reply to {msg.TYPE.name} within {timeout_s} s, "
-                            f"{o.max_consecutive_misses} times in a row")
+        # Replies to these requests may still arrive (a stalled box answers its backlog): the
+        # next call resynchronises instead of trusting seq numbers that may have wrapped.
+        self._in_doubt = True
+        rejected = self._parser.stats.dropped - rejected_before
+        why = ""
+        if rejected:
+            why = f"; {rejected} frame(s) from the box were rejected"
+            if self._last_reject:
+                why += f", the last: {self._last_reject}"
+        raise DriverTimeout(f"{o.port}: no reply to {msg.TYPE.name} within {timeout_s:g} s, "
+                            f"{o.max_consecutive_misses} times in a row{why}")
 
-    def _await_reply(self, seq: int, deadline: float) -> wire.Message | None:
+    def _resync(self) -> None:
+        """Bring the link back in step after a failed call: drop what was received, end any
+        partial frame, HELLO until the INFO with our seq (the box answers in order, so every
+        late reply to an earlier request came before it), then SET_WATCHDOG again (a box that
+        rebooted is back at 50 ms).  The enable state is unknown afterwards: the next write
+        sends ENABLE.
+
+        Raises:
+            DriverTimeout: the box still does not answer (the link stays in doubt).
+            ProtocolMismatch: another device answers now.
+        """
+        self._io(self._serial.reset_input_buffer)
+        self._parser.reset()
+        self._inbox.clear()
+        self._send(b"\x00")
+        budget_s = self.options.max_consecutive_misses * self.reply_timeout_s
+        self.info = self._check_info(self._request(wire.Hello(), timeout_s=budget_s))
+        self._in_doubt = False
+        self._resyncs += 1
+        self.stats.extra["resyncs"] = self._resyncs
+        self._enable_requested = None
+        self._request(wire.SetWatchdog(self.options.watchdog_ms))
+
+    def _await_reply(self, seq: int, deadline: float, hello: bool = False) -> wire.Message | None:
+        """The reply with ``seq``, or None at the deadline.  For a HELLO a STATE is never the
+        reply (only a late answer to an earlier request whose seq has wrapped onto ours)."""
         port = self._serial
         while True:
             while self._inbox:
                 m = self._inbox.popleft()
-                if m.seq == seq:
+                if m.seq == seq and not (hello and isinstance(m, wire.State)):
                     return m
                 self._stale_replies += 1
                 self.stats.extra["stale_replies"] = self._stale_replies
@@ -317,7 +402,7 @@ class ScorbotSerialDriver(Driver):
             enabled=tuple(bool(s.status >> j & 1) for j in range(3)),  # type: ignore[arg-type]
             faults=frozenset(name for bit, name in wire.LATCHED_FAULT_NAMES.items() if s.status & bit),
             device_time_s=s.time_us * 1e-6,
-            output=tuple(d / per_u for d in s.duty),  # type: ignore[arg-type]
+            output=self.from_device_u((s.duty[0] / per_u, s.duty[1] / per_u, s.duty[2] / per_u)),
         )
 
     # -- internals: the port ----------------------------------------------------------------------
@@ -332,7 +417,17 @@ class ScorbotSerialDriver(Driver):
         except DriverIOError:
             raise
         except OSError as exc:  # SerialException, SerialTimeoutException, EIO
+            if self._open and not isinstance(exc, _write_timeout_type()):
+                # The device went away (unplugged, box reset): drop the port; reset reopens it.
+                self._port_lost = True
+                self._close_port()
+                raise DriverIOError(f"{self.options.port}: serial I/O failed: {exc}; the port is closed, "
+                                    "scorbotctl reset opens it again once the box is back") from exc
             raise DriverIOError(f"{self.options.port}: serial I/O failed: {exc}") from exc
+
+    def _on_reject(self, payload: bytes, exc: wire.CodecError) -> None:
+        """A CRC-valid frame that does not decode: kept to name it if the call then times out."""
+        self._last_reject = f"{type(exc).__name__}: {exc}"
 
     def _update_stats(self) -> None:
         p = self._parser.stats
@@ -348,3 +443,10 @@ class ScorbotSerialDriver(Driver):
                 port.close()
             except OSError as exc:  # closing a port whose device vanished
                 self.close_error = str(exc)
+
+
+def _write_timeout_type() -> type[BaseException]:
+    """pyserial's write timeout (the port is still there: a full buffer, not a lost device)."""
+    import serial
+
+    return serial.SerialTimeoutException

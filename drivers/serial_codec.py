@@ -384,6 +384,23 @@ class SetWatchdog(_OneIntMessage):
     timeout_ms: int = 50
 
 
+def firmware_text(raw: bytes) -> str:
+    """INFO's firmware bytes as text, read leniently (a receiver's rule, docs/protocol-serial.md):
+    trailing NULs are padding (a C firmware sends a fixed 16-byte field) and are dropped; TAB and
+    other whitespace become a space; any other byte outside printable ASCII becomes ``?``.  The
+    text names the firmware for people and ``require_firmware_prefix``; a box is never refused
+    over how it spells it."""
+    out = []
+    for b in raw.rstrip(b"\x00"):
+        if 0x20 <= b < 0x7F:
+            out.append(chr(b))
+        elif b in (0x09, 0x0A, 0x0B, 0x0C, 0x0D):
+            out.append(" ")
+        else:
+            out.append("?")
+    return "".join(out)
+
+
 @dataclass(frozen=True)
 class Info(Message):
     """The box's identity: protocol version, number of axes, firmware (<= 16 printable ASCII)."""
@@ -411,11 +428,7 @@ class Info(Message):
             raise BadLength(f"INFO body of {len(body)} bytes; expected 2..{2 + FIRMWARE_MAX_LEN}",
                             msg_type=cls.TYPE, seq=seq)
         protocol, axes = cls.BODY.unpack(body[:2])
-        try:
-            firmware = body[2:].decode("ascii")
-        except UnicodeDecodeError as exc:
-            raise ValueOutOfRange(f"INFO firmware {body[2:]!r} is not ASCII", msg_type=cls.TYPE, seq=seq) from exc
-        return cls(protocol, axes, firmware, seq=seq)
+        return cls(protocol, axes, firmware_text(body[2:]), seq=seq)
 
 
 @dataclass(frozen=True)

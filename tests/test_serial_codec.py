@@ -103,6 +103,17 @@ def test_cobs_round_trip_has_no_zero(data: bytes) -> None:
 
 # -- message validation -------------------------------------------------------------------------
 
+def test_info_firmware_is_read_leniently_nul_padding_dropped_whitespace_a_space() -> None:
+    """A receiver's rule (docs/protocol-serial.md): a C firmware's NUL-padded 16-byte field and a
+    TAB are accepted, any other non-printable byte reads as '?'; only the length is an error."""
+    padded = wire.decode(H("81 07 01 03") + b"box\t1.0".ljust(16, b"\x00"))
+    assert isinstance(padded, wire.Info) and (padded.firmware, padded.seq) == ("box 1.0", 7)
+    assert wire.decode(H("81 01 01 03 e9 41 00 42")).firmware == "?A?B"
+    assert wire.firmware_text(b"") == "" and wire.firmware_text(b"\x00" * 16) == ""
+    # what the lenient reading gives is always a valid INFO again (it re-encodes)
+    assert wire.decode(wire.Info(1, 3, padded.firmware, seq=2).payload()) == wire.Info(1, 3, "box 1.0", seq=2)
+
+
 def test_decode_errors_are_typed_and_name_the_problem() -> None:
     with pytest.raises(wire.UnknownType, match="0x42") as e:
         wire.decode(H("42 09"))
@@ -115,8 +126,6 @@ def test_decode_errors_are_typed_and_name_the_problem() -> None:
     assert e.value.error_code == wire.ErrorCode.VALUE_OUT_OF_RANGE
     with pytest.raises(wire.ValueOutOfRange, match="mask = 8"):
         wire.decode(H("04 01 08"))
-    with pytest.raises(wire.ValueOutOfRange, match="not ASCII"):
-        wire.decode(H("81 01 01 03 e9"))
     with pytest.raises(wire.BadLength, match="INFO body of 19"):
         wire.decode(H("81 01 01 03") + b"x" * 17)
     with pytest.raises(wire.BadLength):

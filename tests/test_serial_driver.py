@@ -318,9 +318,15 @@ def test_a_dead_link_is_an_io_error_and_close_stays_clean():
     with pytest.raises(OSError, match=r.emulator.device_path):
         for _ in range(3):
             r.driver.read()
+    # The port is closed at the failure (its device node is gone); a reset cannot reopen it
+    # while the box is away, and says so.
+    with pytest.raises(DriverIOError, match="still gone"):
+        r.driver.clear_faults()
+    with pytest.raises(DriverIOError, match="reset opens it again"):
+        r.driver.read()
     r.driver.close()
     r.driver.close()
-    assert not r.driver.is_open and r.driver.close_error is not None
+    assert not r.driver.is_open
     r.close()
 
 

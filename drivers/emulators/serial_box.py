@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import math
 import os
 import select
 import signal
@@ -49,9 +50,19 @@ class BoxEmulatorOptions:
     axes: int = spec(wire.AXES, ge=0, le=255, doc="axis count reported in INFO")
     firmware: str = spec("scorbot-emu 1.0", doc="firmware text reported in INFO (<= 16 ASCII)")
     tick_s: float = spec(0.002, gt=0.0, le=0.1, doc="longest pause between two advances of the arm [s]")
+    # -- independent peers: what another reading of the protocol may do (docs/protocol-serial.md)
+    firmware_padding: bool = spec(False, doc="send the firmware text NUL-padded to 16 bytes (a C firmware's "
+                                             "fixed field)")
+    refuse_enable_while_latched: bool = spec(False, doc="answer every ENABLE, ENABLE 0 too, with ERROR 4 while a "
+                                                        "latch is set (the literal reading of the rule)")
 
     def __post_init__(self) -> None:
-        wire.Info(self.protocol, self.axes, self.firmware)  # raises ValueOutOfRange naming the field
+        # printable ASCII or TAB (a peer's firmware may hold one), at most 16 bytes
+        if not (isinstance(self.firmware, str) and len(self.firmware) <= wire.FIRMWARE_MAX_LEN
+                and all(0x20 <= ord(c) < 0x7F or c == "\t" for c in self.firmware)):
+            raise ValueError(f"firmware = {self.firmware!r}: up to {wire.FIRMWARE_MAX_LEN} printable ASCII "
+                             "characters or TABs")
+        wire.Info(self.protocol, self.axes, "")  # raises ValueOutOfRange naming the field
 
 
 @dataclass
@@ -85,6 +96,7 @@ class SerialBoxEmulator:
         self._out = bytearray()
         self._inject_lock = threading.Lock()
         self._injected = bytearray()
+        self._stalled_until = -math.inf   # monotonic time until which the box reads nothing
         os.set_blocking(fd, False)
         sim.watchdog_timeout_s = POWER_UP_WATCHDOG_S
         sim.set_enabled(False)
@@ -95,7 +107,9 @@ class SerialBoxEmulator:
         """Serve until ``stop`` is set (``wake_fd`` readable interrupts the wait at once)."""
         watch = [self.fd] + ([wake_fd] if wake_fd is not None else [])
         while not stop.is_set():
-            readable, _, _ = select.select(watch, [self.fd] if self._out else [], [], self.options.tick_s)
+            # A stalled box reads nothing: the host's requests pile up in the pty until it resumes.
+            listen = watch if self._clock() >= self._stalled_until else watch[1:]
+            readable, _, _ = select.select(listen, [self.fd] if self._out else [], [], self.options.tick_s)
             self._advance()
             if wake_fd is not None and wake_fd in readable:
                 _drain(wake_fd)
@@ -112,6 +126,11 @@ class SerialBoxEmulator:
             self._advance()
             self._queue_reply(self.reply_to(msg))
 
+    def stall(self, seconds: float) -> None:
+        """Stop reading requests for ``seconds`` (a hung firmware), then answer every request
+        that piled up meanwhile, in order, as a box working off its receive buffer does."""
+        self._stalled_until = self._clock() + float(seconds)
+
     def inject(self, data: bytes) -> None:
         """Put ``data`` on the box-to-host wire before the next reply (thread-safe)."""
         with self._inject_lock:
@@ -123,7 +142,7 @@ class SerialBoxEmulator:
         sim, seq = self.sim, msg.seq
         if isinstance(msg, wire.Hello):
             o = self.options
-            return wire.Info(o.protocol, o.axes, o.firmware, seq=seq)
+            return wire.Info(o.protocol, o.axes, o.firmware.replace("\t", " "), seq=seq)
         if isinstance(msg, wire.Command):
             per_u = self.options.duty_permille_per_u
             full = wire.DUTY_FULL_SCALE_PERMILLE
@@ -131,6 +150,8 @@ class SerialBoxEmulator:
         elif isinstance(msg, wire.Enable):
             if msg.mask not in (0, wire.AXIS_MASK_ALL):
                 return wire.Error(wire.ErrorCode.VALUE_OUT_OF_RANGE, seq=seq)
+            if self.options.refuse_enable_while_latched and (sim.latched or sim.estop_input):
+                return wire.Error(wire.ErrorCode.NOT_ALLOWED_NOW, seq=seq)
             if not sim.set_enabled(msg.mask != 0):
                 return wire.Error(wire.ErrorCode.NOT_ALLOWED_NOW, seq=seq)
         elif isinstance(msg, wire.Zero):
@@ -177,9 +198,20 @@ class SerialBoxEmulator:
         with self._inject_lock:
             self._out += self._injected
             self._injected.clear()
-        self._out += reply.encode()
+        self._out += self._encode(reply)
         self.stats.replies += 1
         self.stats.errors_sent += isinstance(reply, wire.Error)
+
+    def _encode(self, reply: wire.Message) -> bytes:
+        """The reply's frame; INFO with the firmware as configured (a TAB, NUL padding) framed
+        by the shared codec."""
+        o = self.options
+        if not isinstance(reply, wire.Info) or not (o.firmware_padding or "\t" in o.firmware):
+            return reply.encode()
+        text = o.firmware.encode("ascii")
+        if o.firmware_padding:
+            text = text.ljust(wire.FIRMWARE_MAX_LEN, b"\x00")
+        return wire.encode_frame(reply.payload()[:4] + text)
 
     def _device_time(self) -> float:
         return self._clock() - self._t0
@@ -261,6 +293,10 @@ class EmulatorHandle:
     def inject(self, data: bytes) -> None:
         """Raw bytes on the box-to-host wire before the next reply (garbage tests)."""
         self.emulator.inject(data)
+
+    def stall(self, seconds: float) -> None:
+        """The box reads nothing for ``seconds``, then answers the backlog (see SerialBoxEmulator.stall)."""
+        self.emulator.stall(seconds)
 
     @property
     def alive(self) -> bool:
