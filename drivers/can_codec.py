@@ -9,6 +9,8 @@ Every message class has ``encode() -> (arbitration_id, bytes)``; :func:`decode` 
 into the message or raises a :class:`CanFrameError` subclass that names what is wrong.  Decoding
 is strict: bits and bytes that version 1 leaves undefined (din/status/ctrl bits 4-7, the reserved
 byte of ENC3_IO) must be zero, so ``encode(decode(frame)) == frame`` for every frame that decodes.
+The host reads the node's frames with :func:`decode_lenient`, which ignores (and reports) those
+bits in ENC3_IO instead.  Protocol v1.1 adds the SYNC without data (CANopen's plain SYNC).
 A DAC value outside +-10000 mV is *not* a decode error: the protocol says the DAQ clamps it
 (:func:`clamp_mv`).
 
@@ -141,16 +143,21 @@ class Nmt:
 
 @dataclass(frozen=True)
 class Sync:
-    """Host to all: sample now; ``cycle`` (0..255) comes back as ``cycle_echo`` in ENC3_IO."""
+    """Host to all: sample now; ``cycle`` (0..255) comes back as ``cycle_echo`` in ENC3_IO.
 
-    cycle: int
+    ``cycle`` None is the standard CANopen SYNC without data (protocol v1.1): the node answers it
+    with ``cycle_echo`` 0, and the host matches the replies by their arrival after the SYNC.
+    """
+
+    cycle: int | None
     LENGTH: ClassVar[int] = 1
 
     def __post_init__(self) -> None:
-        _check_int("SYNC cycle", self.cycle, *_U8)
+        if self.cycle is not None:
+            _check_int("SYNC cycle", self.cycle, *_U8)
 
     def encode(self) -> tuple[int, bytes]:
-        return SYNC_ID, bytes((self.cycle,))
+        return SYNC_ID, b"" if self.cycle is None else bytes((self.cycle,))
 
 
 @dataclass(frozen=True)
@@ -280,6 +287,8 @@ def decode(arbitration_id: int, data: bytes | bytearray | memoryview) -> Message
         _check_length("NMT", arbitration_id, raw, Nmt.LENGTH)
         return Nmt(raw[0], raw[1])
     if arbitration_id == SYNC_ID:
+        if not raw:                 # v1.1: a CANopen SYNC without the counter byte
+            return Sync(None)
         _check_length("SYNC", arbitration_id, raw, Sync.LENGTH)
         return Sync(raw[0])
     for base, cls in _NODE_MESSAGES:
@@ -293,6 +302,31 @@ def decode(arbitration_id: int, data: bytes | bytearray | memoryview) -> Message
             return _unpack_node_message(cls, node, raw)
     raise UnknownIdError(f"arbitration id 0x{arbitration_id:03X} is not a CAN DAQ message "
                          "(NMT 0x000, SYNC 0x080, ENC12 0x180+N, DAC 0x200+N, ENC3_IO 0x280+N, HEARTBEAT 0x700+N)")
+
+
+def decode_lenient(arbitration_id: int, data: bytes | bytearray | memoryview) -> tuple[Message, str]:
+    """:func:`decode` as the host reads the node's frames: in ENC3_IO the bits version 1 leaves
+    undefined (din and status bits 4-7) and the reserved byte are ignored, not errors (a later
+    node may use them).  Returns the message and what was ignored ("" when nothing was).
+
+    Raises:
+        CanFrameError: as :func:`decode` for everything else (length, id, node, defined fields).
+    """
+    raw = bytes(data) if isinstance(data, (bytes, bytearray, memoryview)) else data
+    if (isinstance(arbitration_id, int) and ENC3_IO_BASE + NODE_MIN <= arbitration_id <= ENC3_IO_BASE + NODE_MAX
+            and isinstance(raw, bytes) and len(raw) == Enc3Io.LENGTH):
+        din, status, reserved = raw[4], raw[5], raw[7]
+        ignored = []
+        if din & ~DIN_DEFINED:
+            ignored.append(f"din bits 0x{din & ~DIN_DEFINED & 0xFF:02X}")
+        if status & ~STATUS_DEFINED:
+            ignored.append(f"status bits 0x{status & ~STATUS_DEFINED & 0xFF:02X}")
+        if reserved:
+            ignored.append(f"reserved byte 0x{reserved:02X}")
+        if ignored:
+            masked = raw[:4] + bytes((din & DIN_DEFINED, status & STATUS_DEFINED, raw[6], 0))
+            return decode(arbitration_id, masked), ", ".join(ignored)
+    return decode(arbitration_id, data), ""
 
 
 def _check_length(name: str, arbitration_id: int, data: bytes, expected: int) -> None:

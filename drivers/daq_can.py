@@ -43,8 +43,11 @@ class DaqCanOptions:
     bitrate: int = spec(1_000_000, ge=10_000, le=1_000_000,
                         doc="bit rate [bit/s] (socketcan takes it from `ip link`; 500 kbit/s suffices to 500 Hz)")
     node_id: int = spec(1, ge=cc.NODE_MIN, le=cc.NODE_MAX, doc="CANopen node id N of the DAQ")
-    sync_reply_timeout_s: float = spec(0.005, gt=0.0, le=1.0,
-                                       doc="wait for ENC12 + ENC3_IO after one SYNC before it counts as a miss [s]")
+    sync_reply_timeout_s: float | None = spec(None, gt=0.0, le=1.0,
+                                              doc="wait for ENC12 + ENC3_IO after one SYNC before it counts as a "
+                                                  "miss [s]; null: a fraction of the loop period")
+    sync_counter: bool = spec(True, doc="send SYNC with the cycle counter (v1); false: the plain CANopen SYNC "
+                                        "without data (v1.1), replies matched by arrival")
     max_consecutive_misses: int = spec(3, ge=1, le=100,
                                        doc="SYNCs per read() without a reply before read() raises TimeoutError")
     heartbeat_timeout_s: float = spec(0.35, gt=cc.HEARTBEAT_PERIOD_S, le=10.0,
@@ -66,6 +69,9 @@ class _FrameRouter:
         self.heartbeat: tuple[int, float] | None = None
         self.heartbeat_event = threading.Event()
         self.bad_frames = 0
+        self.last_bad: str = ""          # why the last rejected frame was rejected
+        self.ignored = 0                 # frames whose undefined bits / reserved byte were ignored
+        self.last_ignored: str = ""
         self.error: BaseException | None = None
 
     def __call__(self, msg: Any) -> None:
@@ -73,12 +79,16 @@ class _FrameRouter:
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 return
             try:
-                frame = cc.decode(msg.arbitration_id, msg.data)
-            except cc.CanFrameError:
+                frame, ignored = cc.decode_lenient(msg.arbitration_id, msg.data)
+            except cc.CanFrameError as exc:
                 self.bad_frames += 1
+                self.last_bad = f"id 0x{msg.arbitration_id:03X}: {exc}"
                 return
             if getattr(frame, "node", None) != self.node_id:
                 return
+            if ignored:
+                self.ignored += 1
+                self.last_ignored = ignored
             if isinstance(frame, cc.Heartbeat):
                 self.heartbeat = (frame.state, time.monotonic())
                 self.heartbeat_event.set()
@@ -119,6 +129,19 @@ class DaqCanDriver(Driver):
         self._offset = [0, 0, 0]
         self._last_dac_mv = (0, 0, 0)
         self._start_sent_s: float | None = None   # monotonic time of the last NMT start sent
+        self._answered = False      # the last SYNC exchange got its reply pair (the node is in state 5)
+        self._bad_at_answer = 0     # the router's rejected-frame count at the last answered SYNC
+
+    def timeout_settings(self) -> str:
+        o = self.options
+        derived = "" if o.sync_reply_timeout_s is not None else " (derived from the period)"
+        return (f"driver options sync_reply_timeout_s = {self.sync_reply_timeout_s:g} s{derived}, "
+                f"max_consecutive_misses = {o.max_consecutive_misses}")
+
+    @property
+    def sync_reply_timeout_s(self) -> float:
+        """The wait for one reply pair [s]: the option, or a fraction of the loop period."""
+        return self.reply_deadline_s(self.options.sync_reply_timeout_s)
 
     # -- lifecycle ------------------------------------------------------------------------------
     @property
@@ -228,7 +251,7 @@ class DaqCanDriver(Driver):
         faults = {name for bit, name in _STATUS_FAULTS if io.status & bit}
         if not self._heartbeat_ok():
             faults.add("heartbeat")
-        output = cc.mv_to_u(self._last_dac_mv, self.options.mv_per_u) if enabled else (0.0, 0.0, 0.0)
+        output = self.from_device_u(cc.mv_to_u(self._last_dac_mv, self.options.mv_per_u)) if enabled else (0.0, 0.0, 0.0)
         self.stats.cycles += 1
         return Feedback(
             q_rad=self.counts_to_rad(counts),
@@ -255,22 +278,22 @@ class DaqCanDriver(Driver):
             ctrl |= cc.CTRL_ESTOP
         elif command.enable:
             ctrl |= cc.CTRL_ENABLE
-            mv = cc.u_to_mv(self.clamp_u(command.u), self.options.mv_per_u, self.options.mv_limit)
+            mv = cc.u_to_mv(self.to_device_u(command.u), self.options.mv_per_u, self.options.mv_limit)
         self._send_dac(mv, ctrl, zeroing=not ctrl & cc.CTRL_ENABLE)
 
     def clear_faults(self) -> None:
-        """Restart a node that is alive but not operational (its heartbeat is recent and says
-        boot-up, pre-operational or stopped: it rebooted) with NMT start, then send a DAC frame
-        with ctrl bit 2 (clear latched faults), 0 mV and enable off.  Neither enables the outputs:
-        a clear never starts motion (a node enters operational with its outputs off).  A node
-        whose heartbeat is missing is left alone: the "heartbeat" fault stays.
+        """Start (NMT start) a node that is not known to be operational, then send a DAC frame
+        with ctrl bit 2 (clear latched faults), 0 mV and enable off.  Known operational means:
+        the last SYNC was answered (a node answers only in state 5) and its heartbeat says so; a
+        node that rebooted, or went to stopped without announcing it yet, gets the start.
+        Neither frame enables the outputs: a clear never starts motion (a node enters
+        operational with its outputs off).
 
         Raises:
             DriverIOError: the driver is not open, or the bus / Notifier thread failed.
         """
         self._check_link()
-        hb = self._router.heartbeat if self._router else None
-        if hb is not None and hb[0] != cc.STATE_OPERATIONAL and self._heartbeat_recent(hb):
+        if not (self._answered and self._heartbeat_ok()):
             self._send_start()
         self._send_dac((0, 0, 0), cc.CTRL_CLEAR)
 
@@ -346,25 +369,45 @@ class DaqCanDriver(Driver):
     def _sample(self) -> tuple[tuple[int, int, int], cc.Enc3Io, float]:
         """SYNC until a matching ENC12 + ENC3_IO pair arrives: (raw counts, ENC3_IO, receive time)."""
         o = self.options
+        self._check_link()
+        router = self._router
+        assert router is not None    # _check_link raised otherwise
+        wait_s = self.sync_reply_timeout_s
         for attempt in range(o.max_consecutive_misses):
             self._check_link()
-            replies = self._router.replies
+            replies = router.replies
             while not replies.empty():  # leftovers of earlier cycles are stale by definition
                 replies.get_nowait()
                 self.stats.dropped_frames += 1
             self._cycle = (self._cycle + 1) & 0xFF
-            self._send(cc.Sync(self._cycle))
-            pair = self._await_pair(self._cycle, time.monotonic() + o.sync_reply_timeout_s)
+            cycle = self._cycle if o.sync_counter else None
+            self._send(cc.Sync(cycle))
+            pair = self._await_pair(cycle, time.monotonic() + wait_s)
+            self._update_frame_stats()
             if pair is not None:
+                self._answered = True
+                self._bad_at_answer = router.bad_frames
                 return pair
             self.stats.timeouts += 1
             if attempt + 1 < o.max_consecutive_misses:
                 self.stats.retries += 1
+        self._answered = False
         self._check_link()  # a dead receive thread is an I/O error, not a timeout
+        rejected = router.bad_frames - self._bad_at_answer
+        why = f"; {rejected} frame(s) from the bus were rejected since the last answer" if rejected else ""
+        if rejected and router.last_bad:
+            why += f", the last: {router.last_bad}"
         raise DriverTimeout(f"daq-can: node {o.node_id} did not answer {o.max_consecutive_misses} SYNCs in a row "
-                            f"(waited {o.sync_reply_timeout_s} s each)")
+                            f"(waited {wait_s:g} s each){why}")
 
-    def _await_pair(self, cycle: int, deadline: float) -> tuple[tuple[int, int, int], cc.Enc3Io, float] | None:
+    def _update_frame_stats(self) -> None:
+        r = self._router
+        if r is not None:
+            self.stats.extra.update(bad_frames=r.bad_frames, ignored_bits=r.ignored)
+
+    def _await_pair(self, cycle: int | None, deadline: float) -> tuple[tuple[int, int, int], cc.Enc3Io, float] | None:
+        """The ENC12 + ENC3_IO answering SYNC ``cycle`` (None: a v1.1 SYNC without counter, whose
+        reply echoes 0 and is the first pair to arrive after it), or None at the deadline."""
         enc12: cc.Enc12 | None = None
         replies = self._router.replies
         while True:
@@ -377,7 +420,7 @@ class DaqCanDriver(Driver):
                 return None
             if isinstance(frame, cc.Enc12):
                 enc12 = frame  # ENC12 precedes its ENC3_IO; a newer one replaces an unanswered one
-            elif frame.cycle_echo == cycle and enc12 is not None:
+            elif enc12 is not None and (cycle is None or frame.cycle_echo == cycle):
                 return (enc12.enc1, enc12.enc2, frame.enc3), frame, time.monotonic()
             else:
                 self.stats.dropped_frames += 1 + (enc12 is not None)

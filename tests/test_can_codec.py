@@ -41,7 +41,7 @@ def test_bit_constants_match_the_protocol():
 
 @pytest.mark.parametrize("arbitration_id, hex_data, error, words", [
     (0x181, "e8 03 00 00 fe ff ff", cc.FrameLengthError, "7 data bytes, expected 8"),
-    (0x080, "", cc.FrameLengthError, "SYNC"),
+    (0x080, "2a 00", cc.FrameLengthError, "SYNC"),
     (0x000, "01", cc.FrameLengthError, "NMT"),
     (0x701, "05 00", cc.FrameLengthError, "HEARTBEAT"),
     (0x100, "00", cc.UnknownIdError, "0x100"),

@@ -486,16 +486,19 @@ def test_clear_faults_restarts_a_rebooted_node_with_its_outputs_off(rig):
         spy.close()
 
 
-def test_clear_faults_leaves_a_node_without_a_heartbeat_alone(rig):
+def test_clear_faults_starts_a_node_without_a_heartbeat_but_the_heartbeat_fault_stays(rig):
+    """Not known operational (no answer to SYNC): it gets the NMT start (issue 11); a node whose
+    heartbeat is gone still reports the "heartbeat" fault, so a reset stays refused."""
     rig.emulator.reboot()
     _until_timeout(rig)
-    rig.sim.faults.heartbeat_stopped = True                # then it died: not alive, not restarted
+    rig.sim.faults.heartbeat_stopped = True
     time.sleep(TOLERANT_OPTIONS.get("heartbeat_timeout_s", 0.35) + 0.1)
     rig.driver.clear_faults()
-    time.sleep(0.05)
-    assert rig.emulator.node.state == cc.STATE_PRE_OPERATIONAL
-    with pytest.raises(DriverTimeout):
-        rig.driver.read()
+    end = time.monotonic() + 3.0
+    while rig.emulator.node.state != cc.STATE_OPERATIONAL:
+        assert time.monotonic() < end
+        time.sleep(0.01)
+    assert "heartbeat" in rig.driver.read().faults
 
 
 def test_a_non_operational_heartbeat_from_before_our_start_is_out_of_date(rig):

@@ -37,7 +37,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from config.schema import ConfigError, build
+from config.schema import ConfigError, build, spec
 from controller.arm import ArmConfig
 from drivers import can_codec as cc
 from drivers.sim_arm import SimArm, SimArmOptions
@@ -64,6 +64,39 @@ class NodeFaults:
     stale_counts: tuple[int, int] = (123456, -123456)
 
 
+@dataclass(frozen=True)
+class NodePeer:
+    """How an independently written node may read protocols.md differently (docs/protocol-can.md):
+
+    Attributes:
+        reserved_byte: sent as ENC3_IO's reserved byte (v1 says 0; a later node may use it).
+        undefined_status_bits: ORed into ENC3_IO's status (bits 4-7, undefined in v1).
+        announce_state_changes: a heartbeat at once on every state change (else only the periodic one).
+        heartbeat_period_s: the heartbeat period [s] (100 ms in the protocol).
+    """
+
+    reserved_byte: int = spec(0, ge=0, le=0xFF, doc="ENC3_IO reserved byte")
+    undefined_status_bits: int = spec(0, ge=0, le=0xFF, doc="status bits 4-7 to set (others are ignored)")
+    announce_state_changes: bool = spec(True, doc="heartbeat at once on a state change")
+    heartbeat_period_s: float = spec(cc.HEARTBEAT_PERIOD_S, gt=0.0, le=60.0, doc="heartbeat period [s]")
+
+    def __post_init__(self) -> None:
+        if self.undefined_status_bits & cc.STATUS_DEFINED:
+            raise ValueError(f"undefined_status_bits = 0x{self.undefined_status_bits:02X}: only bits 4-7 "
+                             f"(0xF0) are undefined in protocol v1")
+
+
+@dataclass(frozen=True)
+class _RawFrame:
+    """A frame as bytes: the codec's frame with a peer's quirks patched in."""
+
+    arbitration_id: int
+    data: bytes
+
+    def encode(self) -> tuple[int, bytes]:
+        return self.arbitration_id, self.data
+
+
 class CanDaqNode:
     """The DAQ node's protocol logic over a :class:`SimArm`.
 
@@ -74,7 +107,8 @@ class CanDaqNode:
         t0_s: device time at boot [s] (the first heartbeat is due then).
     """
 
-    def __init__(self, sim: SimArm, node_id: int = 1, mv_per_u: float = 10000.0, t0_s: float = 0.0) -> None:
+    def __init__(self, sim: SimArm, node_id: int = 1, mv_per_u: float = 10000.0, t0_s: float = 0.0,
+                 peer: NodePeer = NodePeer()) -> None:
         if isinstance(node_id, bool) or not isinstance(node_id, int) or not cc.NODE_MIN <= node_id <= cc.NODE_MAX:
             raise ValueError(f"node_id = {node_id!r}: expected {cc.NODE_MIN}..{cc.NODE_MAX}")
         if not mv_per_u > 0:
@@ -83,6 +117,7 @@ class CanDaqNode:
         self.node_id = node_id
         self.mv_per_u = float(mv_per_u)
         self.faults = NodeFaults()
+        self.peer = peer
         self.state = cc.STATE_BOOT_UP
         self.bad_frames = 0
         self.dac_frames = 0
@@ -129,9 +164,19 @@ class CanDaqNode:
         self.state = cc.STATE_BOOT_UP
         return self._heartbeat(now_s)
 
+    def stop_silently(self, now_s: float) -> None:
+        """The node goes to stopped (a fault of its own, a stray NMT stop) without a heartbeat
+        now: outputs off, no SYNC answered; its next periodic heartbeat, a full period later,
+        says stopped."""
+        self.sim.advance_to(now_s)
+        self.sim.set_enabled(False)
+        self.sim.command((0.0, 0.0, 0.0))
+        self.state = cc.STATE_STOPPED
+        self._next_heartbeat_s = now_s + self.peer.heartbeat_period_s
+
     # -- internals ----------------------------------------------------------------------------------
     def _heartbeat(self, now_s: float) -> list[cc.Message]:
-        self._next_heartbeat_s = now_s + cc.HEARTBEAT_PERIOD_S
+        self._next_heartbeat_s = now_s + self.peer.heartbeat_period_s
         out: list[cc.Message] = []
         if not self.sim.faults.heartbeat_stopped:
             out.append(cc.Heartbeat(self.node_id, self.state))
@@ -146,6 +191,8 @@ class CanDaqNode:
             self.sim.set_enabled(False)
             self.sim.command((0.0, 0.0, 0.0))
         self.state = new
+        if not self.peer.announce_state_changes and new != cc.STATE_BOOT_UP:
+            return []
         return self._heartbeat(now_s)
 
     def _sync(self, frame: cc.Sync) -> list[cc.Message]:
@@ -162,9 +209,21 @@ class CanDaqNode:
         if self.faults.stale_reply_first:
             s1, s2 = self.faults.stale_counts
             out += [cc.Enc12(self.node_id, s1, s2),
-                    cc.Enc3Io(self.node_id, 0, 0, 0, (frame.cycle - 1) & 0xFF)]
-        out += [cc.Enc12(self.node_id, c[0], c[1]), cc.Enc3Io(self.node_id, c[2], din, status, frame.cycle)]
+                    cc.Enc3Io(self.node_id, 0, 0, 0, ((frame.cycle or 0) - 1) & 0xFF)]
+        echo = 0 if frame.cycle is None else frame.cycle    # v1.1: a SYNC without counter is echoed as 0
+        out += [cc.Enc12(self.node_id, c[0], c[1]), self._quirks(cc.Enc3Io(self.node_id, c[2], din, status, echo))]
         return out
+
+    def _quirks(self, frame: cc.Enc3Io) -> cc.Message:
+        """The codec's ENC3_IO with this peer's reserved byte and undefined status bits."""
+        p = self.peer
+        if not (p.reserved_byte or p.undefined_status_bits):
+            return frame
+        arbitration_id, data = frame.encode()
+        raw = bytearray(data)
+        raw[5] |= p.undefined_status_bits
+        raw[7] = p.reserved_byte
+        return _RawFrame(arbitration_id, bytes(raw))  # type: ignore[return-value]
 
     def _dac(self, frame: cc.Dac) -> None:
         self.dac_frames += 1
@@ -195,6 +254,7 @@ class EmulatorHandle:
         self._bus = bus
         self._stop = threading.Event()
         self._reboot = threading.Event()
+        self._silent_stop = threading.Event()
         self._t0 = time.monotonic()
         self._thread = threading.Thread(target=self._run, name=f"can-daq-emulator-{channel}", daemon=True)
         self._thread.start()
@@ -207,6 +267,11 @@ class EmulatorHandle:
         """Ask the emulator thread to reboot the node (:meth:`CanDaqNode.reboot`) at its next
         turn, within ``_POLL_S`` (thread-safe: the node's state belongs to that thread)."""
         self._reboot.set()
+
+    def stop_silently(self) -> None:
+        """Ask the emulator thread to put the node in stopped without a heartbeat
+        (:meth:`CanDaqNode.stop_silently`) at its next turn (thread-safe)."""
+        self._silent_stop.set()
 
     def stop(self) -> None:
         """Stop the thread and release the bus (safe to call twice)."""
@@ -227,6 +292,9 @@ class EmulatorHandle:
                 if self._reboot.is_set():
                     self._reboot.clear()
                     self._send(can, bus, node.reboot(now))
+                if self._silent_stop.is_set():
+                    self._silent_stop.clear()
+                    node.stop_silently(now)
                 self._send(can, bus, node.tick(now))
                 msg = bus.recv(timeout=max(0.0, min(_POLL_S, node.next_due_s() - now)))
                 if msg is None or msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
@@ -245,7 +313,8 @@ class EmulatorHandle:
 
 def start_emulator_thread(arm: ArmConfig, interface: str = "virtual", channel: str | None = None,
                           node_id: int = 1, sim_options: SimArmOptions | None = None,
-                          mv_per_u: float = 10000.0, bitrate: int = 1_000_000) -> EmulatorHandle:
+                          mv_per_u: float = 10000.0, bitrate: int = 1_000_000,
+                          peer: NodePeer = NodePeer()) -> EmulatorHandle:
     """Start the DAQ node over a fresh :class:`SimArm` on a python-can bus, in a daemon thread.
 
     ``channel`` None picks a unique virtual channel name (``handle.channel``).
@@ -256,7 +325,7 @@ def start_emulator_thread(arm: ArmConfig, interface: str = "virtual", channel: s
     """
     import can
 
-    node = CanDaqNode(SimArm(arm, sim_options or SimArmOptions()), node_id, mv_per_u)
+    node = CanDaqNode(SimArm(arm, sim_options or SimArmOptions()), node_id, mv_per_u, peer=peer)
     channel = channel or f"scorbot-daq-{uuid.uuid4().hex[:12]}"
     try:
         bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate)
@@ -296,7 +365,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--node-id", type=_node_id, default=1, help="node id N, 1..127 (default 1)")
     p.add_argument("--mv-per-u", type=_positive, default=10000.0, help="DAC millivolts for u = 1 (default 10000)")
     p.add_argument("--arm", help="arm config YAML (default: the shipped scorbot-er4pc.yaml)")
-    p.add_argument("--sim", help="YAML with SimArmOptions (initial pose, noise, watchdog, ...)")
+    p.add_argument("--sim", help="YAML with SimArmOptions (initial pose, noise, watchdog, motor_direction, ...)")
+    p.add_argument("--peer", help="YAML with NodePeer options (reserved_byte, undefined_status_bits, "
+                                  "announce_state_changes, heartbeat_period_s)")
     return p
 
 
@@ -316,12 +387,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         arm_path = args.arm or str(shipped("arm/scorbot-er4pc.yaml"))
         arm = build(ArmConfig, read_yaml(arm_path), source=arm_path)
         sim_options = build(SimArmOptions, read_yaml(args.sim), source=args.sim) if args.sim else SimArmOptions()
+        peer = build(NodePeer, read_yaml(args.peer), source=args.peer) if args.peer else NodePeer()
     except ConfigError as exc:
         print(f"scorbot-daq-emulator: {exc}", file=sys.stderr)
         return 2
     try:
         handle = start_emulator_thread(arm, args.interface, args.channel, args.node_id, sim_options,
-                                       args.mv_per_u, args.bitrate)
+                                       args.mv_per_u, args.bitrate, peer)
     except OSError as exc:
         print(f"scorbot-daq-emulator: {exc}", file=sys.stderr)
         return 1
