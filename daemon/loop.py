@@ -111,6 +111,7 @@ class ControlLoop:
             "arm": to_plain(arm), "controllers": to_plain(controllers), "loop": to_plain(loop),
             "safety": to_plain(safety), "driver": driver.name}
         self.keep_telemetry = keep_telemetry
+        driver.set_cycle_period(loop.period_s)     # reply deadlines derived from the period
         self.model = plant_model.nominal_params(arm.plant_variant).scaled(loop.model_param_scale)
         holder = make_hold_controller(controllers, self.model, loop.controller_delay_cycles,
                                       not driver.measures_velocity)
@@ -534,14 +535,19 @@ class ControlLoop:
         self._u_written = floats3(command.u) if command.enable else ZERO3
         try:
             self.driver.write(command)
-        except (OSError, TimeoutError, ValueError) as exc:
+        except TimeoutError as exc:
+            if self._measured.tolerates_miss(now):
+                return      # within safety.driver_miss_span_s: the device keeps its last output
+            self._driver_fault(exc, "write", now)
+            self._write_safe()
+        except (OSError, ValueError) as exc:
             self._driver_fault(exc, "write", now)
             self._write_safe()
 
     def _driver_fault(self, exc: BaseException, where: str, now: float) -> None:
         """A failed driver call: driver_timeout for TimeoutError, driver_io otherwise (category 0)."""
         if isinstance(exc, TimeoutError):
-            self._fault("driver_timeout", f"{where}: {exc}", now)
+            self._fault("driver_timeout", self._measured.timeout_cause(f"{where}: {exc}", now), now)
         else:
             self._fault("driver_io", f"{where}: {type(exc).__name__}: {exc}", now)
 

@@ -77,6 +77,8 @@ class Measurement:
         self.fb: Feedback | None = None
         self.read_error: str | None = None
         self.failed_reads = 0
+        self.missed_reads = 0           # failed reads in total, tolerated ones included
+        self._last_reply_s: float | None = None
         self.unhomed_why = ["", "", ""]
         self.calibration_kept = [False, False, False]
         self._prev_q_raw: list[float] | None = None
@@ -97,9 +99,12 @@ class Measurement:
         try:
             fb = self._driver.read()
         except TimeoutError as exc:
-            self.fb, self.read_error = None, f"driver timeout: {exc}"
             self.failed_reads += 1
-            self._fault("driver_timeout", str(exc) or "no reply", now)
+            self.missed_reads += 1
+            if self.fb is not None and self.tolerates_miss(now):
+                return      # within safety.driver_miss_span_s: this cycle works on the last sample
+            self.fb, self.read_error = None, f"driver timeout: {exc}"
+            self._fault("driver_timeout", self.timeout_cause(str(exc) or "no reply", now), now)
             return
         except (OSError, ValueError) as exc:
             self.fb, self.read_error = None, f"driver link: {exc}"
@@ -107,6 +112,7 @@ class Measurement:
             self._fault("driver_io", f"{type(exc).__name__}: {exc}", now)
             return
         self.fb, self.read_error = fb, None
+        self._last_reply_s = now
         if not fb.referenced:
             self._check_zero_kept(fb, now)
         self.failed_reads = 0
@@ -139,6 +145,21 @@ class Measurement:
         if not (math.isfinite(qd[0]) and math.isfinite(qd[1]) and math.isfinite(qd[2])):
             self._fault("nonfinite_feedback", "velocity not finite", now)
             self.qd = np.zeros(3)
+
+    def tolerates_miss(self, now: float) -> bool:
+        """True while a failed driver call is inside ``safety.driver_miss_span_s`` of the last
+        good reply (no fault yet: the device keeps its last output, its watchdog bounds it)."""
+        span = self._safety.driver_miss_span_s
+        return span > 0 and self._last_reply_s is not None and now - self._last_reply_s < span
+
+    def timeout_cause(self, what: str, now: float) -> str:
+        """The driver_timeout fault's text: what failed, for how long, what to check and which
+        settings set the deadlines."""
+        gap = f"no reply for {now - self._last_reply_s:.3g} s" if self._last_reply_s is not None else "no reply yet"
+        settings = self._driver.timeout_settings()
+        return (f"{what} ({gap}, tolerated up to safety.driver_miss_span_s = {self._safety.driver_miss_span_s:g} s). "
+                "Check the cable and the device's power; on a loaded host give the loop SCHED_FIFO and locked "
+                "memory (loop.realtime_priority, loop.lock_memory)" + (f"; deadlines: {settings}" if settings else ""))
 
     def _check_zero_kept(self, fb: Feedback, now: float) -> None:
         """Un-home the incremental joints when their zero may be gone: after a read outage longer

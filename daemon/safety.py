@@ -140,7 +140,11 @@ class FaultSpec:
 
 #: Every fault the daemon latches.  Category 2 stops are not faults (nothing latches).
 FAULTS: dict[str, FaultSpec] = {
-    "driver_timeout": FaultSpec(0, "the device did not answer in time", "check the cable and the device, then reset"),
+    "driver_timeout": FaultSpec(0, "the device did not answer for longer than safety.driver_miss_span_s",
+                                "check the cable and the device's power; on a loaded host grant the loop "
+                                "SCHED_FIFO and locked memory (loop.realtime_priority, loop.lock_memory, the unit's "
+                                "LimitRTPRIO/LimitMEMLOCK); the deadlines are the driver's reply_timeout_s / "
+                                "sync_reply_timeout_s and max_consecutive_misses; then reset"),
     "driver_io": FaultSpec(0, "the device link failed", "check the port or bus, then reset"),
     "device_fault": FaultSpec(0, "the device latched a fault (watchdog, amplifier, over-current, encoder, heartbeat)",
                               "remove the cause, then reset (reset clears the device latch)"),
@@ -203,6 +207,10 @@ class SafetyConfig:
     stale_trajectory_timeout_s: float = spec(2.0, gt=0.0, le=60.0,
                                              doc="after the approach's planned end, the arm may stay away from the start this "
                                                  "long before the run's reference counts as stale (category-2 stop)")
+    driver_miss_span_s: float = spec(0.03, ge=0.0, le=1.0,
+                                     doc="failed driver calls latch driver_timeout only once no reply came for this "
+                                         "long; the cycles in between reuse the last sample (keep it under the "
+                                         "device watchdog, 50 ms) [s]; 0: the first failed call")
     homing_accel_rad_s2: float = spec(0.5, gt=0.0, le=10.0, doc="acceleration of the homing velocity ramps")
     homing_backoff_max_rad: float = spec(0.2, gt=0.0, le=1.0,
                                          doc="back-off travel (and travel off a switch closed at start) after which homing fails")

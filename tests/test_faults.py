@@ -61,11 +61,16 @@ def _category0_same_cycle(rig: DaemonRig, kind: str, state: State = State.FAULT)
     assert rig.sim.enabled == (False, False, False)
 
 
-def test_dropped_replies_are_a_category0_fault_in_the_same_cycle_and_reset_waits_for_the_link(rig):
+def test_dropped_replies_are_a_category0_fault_once_they_span_the_miss_span_and_reset_waits_for_the_link(rig):
     _running(rig)
     rig.sim.faults.drop("all")
     rig.cycles(1)
-    _category0_same_cycle(rig, "driver_timeout")
+    assert rig.state is State.RUNNING and not rig.loop.status().faults    # one miss is ridden out
+    span_cycles = round(rig.loop.safety.driver_miss_span_s / rig.loop.h)
+    rig.run_until(lambda: rig.state is not State.RUNNING, span_cycles + 1)
+    _category0_same_cycle(rig, "driver_timeout")    # outputs zero in the cycle the span is exceeded
+    cause = rig.loop.status().faults[0].cause
+    assert "driver_miss_span_s" in cause and "loop.realtime_priority" in cause   # what to check, what to set
     reply = rig.request("reset")
     assert not reply.ok and "device" in reply.message
     assert rig.state is State.FAULT
@@ -360,8 +365,22 @@ def test_a_long_read_outage_loses_the_incremental_zero_and_run_needs_homing_agai
         rig.close()
 
 
+def test_a_single_missed_reply_is_no_fault_and_the_cycle_reuses_the_last_sample(rig):
+    _running(rig)
+    q_before = rig.loop.measurement.q.copy()
+    rig.sim.faults.drop(1)
+    rig.cycles(1)
+    assert rig.state is State.RUNNING and not rig.loop.status().faults
+    assert rig.loop.measurement.missed_reads == 1
+    assert np.array_equal(rig.loop.measurement.q, q_before)
+    rig.cycles(5)
+    assert rig.state is State.RUNNING and not rig.loop.status().faults
+
+
 def test_a_short_read_outage_keeps_the_zero():
-    rig = _incremental_calibrated_rig()
+    from daemon.safety import SafetyConfig
+
+    rig = _incremental_calibrated_rig(safety=SafetyConfig(driver_miss_span_s=0.015))
     try:
         assert rig.request("start").ok
         _outage(rig, 2)

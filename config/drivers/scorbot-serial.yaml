@@ -4,9 +4,9 @@
 # `scorbot-box-emulator --box duty_permille_per_u=417` and set port to the path it prints.
 port: /dev/ttyACM0             # device path, /dev/serial/by-id/..., or any pyserial URL
 baudrate: 1000000              # UART 8N1 (a USB CDC-ACM box ignores it)
-reply_timeout_s: 0.003         # deadline of one reply within the cycle [s]
+reply_timeout_s: null          # deadline of one reply [s]; null: 0.4 x loop period (4 ms at 100 Hz)
 open_timeout_s: 0.5            # open(): deadline of INFO after HELLO (a USB box may still boot) [s]
-max_consecutive_misses: 3      # misses in a row before TimeoutError; a call takes <= 3 x 3 ms
+max_consecutive_misses: 3      # misses in a row before TimeoutError (safety.driver_miss_span_s: when it faults)
 watchdog_ms: 50                # box watchdog (SET_WATCHDOG at open), 10..1000 [ms]
 # u = 1 is about 10 V at the motor (paper-model.md 1.5): 10 V of the 24 V supply = 417 per mille.
 duty_permille_per_u: 417.0

@@ -15,7 +15,13 @@ controllers:
   hold: ../controllers/hold.yaml
 loop:
   period_s: 0.01
+  # A real arm: the loop thread on SCHED_FIFO (below the unit's LimitRTPRIO=80) with the whole
+  # process locked in memory (the unit's LimitMEMLOCK=infinity).  Without them a loaded host
+  # misses reply deadlines (docs/operations.md "Timing").  Not granted: a warning at start.
+  realtime_priority: 70
+  lock_memory: true
 safety: {}
+# motor_direction: [1, 1, 1]  # this arm's motor wiring; scorbotctl commission --write sets it
 service:
   socket_path: null            # $RUNTIME_DIRECTORY/scorbotd.sock under systemd
   socket_group: scorbot        # operators join this group (systemd/scorbotd.sysusers.conf)
