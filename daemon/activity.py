@@ -22,6 +22,7 @@ from controller.arm import ArmConfig
 from controller.base import ControlOutput, ControllerError, Reference, TrackingController
 from controller.delay_compensation import DelayCompensated
 from controller.trajectory import Trajectory, point_to_point
+from daemon.commission import Commissioning
 from daemon.homing import HomingSequence
 from daemon.limits import LimitChain
 from daemon.measurement import Measurement
@@ -75,6 +76,8 @@ class Activity:
         self.approach_end = 0.0         # loop time the approach profile ends [s]
         self.payload = False
         self.end_reason = ""            # why the current session ends when it does ("": by its state)
+        self.commissioning: Commissioning | None = None
+        self.commission_report: dict | None = None   # the last commissioning's report, plain data
 
     # ------------------------------------------------------------------ transitions
     def enter_enabled(self, now: float, hold_q: np.ndarray | None = None) -> None:
@@ -105,6 +108,22 @@ class Activity:
         self.homing = HomingSequence(self.arm, self.safety, self._measured.q, now)
         self.phase = PHASE_HOMING
 
+    def begin_commission(self, joints: tuple[int, ...], now: float) -> None:
+        """Bounded open-loop pulses on ``joints`` (daemon/commission.py), from ``now`` on."""
+        fb = self._measured.fb
+        assert fb is not None     # the loop refuses commission without feedback
+        self.commissioning = Commissioning(self.arm, self.safety.commission, joints, self._measured.q, fb.counts, now)
+        self.commission_report = self.commissioning.report.to_dict()
+        self.phase = PHASE_HOLD
+
+    def end_commission(self, why: str) -> None:
+        """A commissioning in progress ends now (a fault, an e-stop, a stop): the report says why."""
+        c = self.commissioning
+        if c is not None:
+            c.abort(why)
+            self.commission_report = c.report.to_dict()
+            self.commissioning = None
+
     def begin_run(self, trajectory: Trajectory, tracker: TrackingController, now: float) -> None:
         """Approach the trajectory's start on the hold law; the tracker takes over there."""
         self.trajectory, self.tracker = trajectory, tracker
@@ -130,9 +149,11 @@ class Activity:
             setter(on)
 
     def progress(self, now: float) -> float:
-        """The homing's or the trajectory's progress, 0..1 (0: neither)."""
+        """The homing's, the commissioning's or the trajectory's progress, 0..1 (0: none)."""
         if self.homing is not None:
             return self.homing.progress()
+        if self.commissioning is not None:
+            return self.commissioning.progress()
         if self.trajectory is not None and self.phase == PHASE_TRAJECTORY:
             return min(1.0, max(0.0, (now - self.t_traj0) / self.trajectory.duration_s))
         return 0.0
@@ -193,6 +214,8 @@ class Activity:
         """
         if state is State.HOMING and self.homing is not None:
             return self._homing_law(now)
+        if state is State.COMMISSIONING:
+            return self._commission_law(now)
         if state is State.RUNNING:
             return self._running_law(now)
         if state is State.STOPPING and now - self.t_profile >= self.profile.duration_s + self.safety.stop_settle_s:
@@ -224,6 +247,24 @@ class Activity:
             self.enter_enabled(now, step.reference.q)
             self._end_session("finished")
         return step.reference, self.holder.step(self._measured.q, self._measured.qd, step.reference, self.h)
+
+    def _commission_law(self, now: float) -> tuple[Reference, ControlOutput]:
+        """The pulse of this cycle, open loop; the reference is the measured pose (no following
+        error: nothing is tracked).  The end powers off (COMMISSION_DONE -> DISABLED)."""
+        c, fb, m = self.commissioning, self._measured.fb, self._measured
+        if c is None or fb is None:
+            self._fault("internal", "internal: COMMISSIONING without a commissioning in progress", now)
+            raise StateChanged()
+        u = np.array(c.step(now, m.q, fb.counts, fb.home_switch))
+        self.commission_report = c.report.to_dict()
+        if c.done:
+            self.commissioning = None
+            self._machine.handle(Event.COMMISSION_DONE)
+            raise StateChanged()
+        z = np.zeros(3)
+        ref = Reference(m.q.copy(), z, z)
+        # The pulse is no law's output: it is recorded as the whole command, in U_PD.
+        return ref, ControlOutput(u=u, U_A=z, U_PD=u, U_S=z, U_D=z, e=z, e2=z, s=z)
 
     def _running_law(self, now: float) -> tuple[Reference, ControlOutput]:
         traj, tracker = self.trajectory, self.tracker

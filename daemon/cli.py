@@ -28,7 +28,7 @@ EXIT_OK, EXIT_REFUSED, EXIT_USAGE = 0, 1, 2
 #: Poll period [s] of --wait and watch: a few updates per second is plenty for a person.
 POLL_S = 0.2
 #: Safety states in which an activity (homing, a run, its stop) is still going on.
-BUSY_STATES = frozenset({"HOMING", "RUNNING", "STOPPING"})
+BUSY_STATES = frozenset({"HOMING", "RUNNING", "STOPPING", "COMMISSIONING"})
 
 
 class DaemonUnreachable(OSError):
@@ -167,6 +167,64 @@ class Ctl:
         result = final.get("last_result") or {}
         self.emit(result, cli_format.format_result(result) if result else cli_format.format_status(final))
         return EXIT_OK if result.get("end_reason") == "finished" else EXIT_REFUSED
+
+    def commission(self) -> int:
+        """Pulse the joints, print the report; with --write record the inferred directions."""
+        before = (self.client.request("status").data or {}).get("commission")
+        args = {"joint": self.args.joint} if self.args.joint is not None else {}
+        reply = self.client.request("commission", args)
+        if not reply.ok:
+            return self.finish(reply)
+        if not self.args.json:
+            print(reply.message or "commissioning", file=self.out)
+        report = self._wait_commission(before)
+        code = EXIT_OK if report.get("ok") else EXIT_REFUSED
+        written: dict[str, Any] | None = None
+        if self.args.write and report.get("ok"):
+            written, text = self._write_directions(report)
+            if written is None:
+                print(text, file=self.err)
+                code = EXIT_USAGE
+        if self.args.json:
+            print(json.dumps({"ok": code == EXIT_OK, "report": report, "written": written}, indent=2), file=self.out)
+        else:
+            print(cli_format.format_commission(report), file=self.out)
+            if written is not None:
+                print(written["message"], file=self.out)
+            elif self.args.write and not report.get("ok"):
+                print(f"scorbotctl: commission: nothing written to {self.args.write}: the commissioning did not "
+                      "end with every joint plausible", file=self.err)
+        return code
+
+    def _wait_commission(self, before: Any) -> dict[str, Any]:
+        """Poll status until a new commissioning report has ended."""
+        t_before = (before or {}).get("started_s")
+        while True:
+            status = self.client.request("status").data or {}
+            report = status.get("commission") or {}
+            if report and report.get("started_s") != t_before and report.get("end") != "running" \
+                    and status.get("state") != "COMMISSIONING":
+                return report
+            time.sleep(POLL_S)
+
+    def _write_directions(self, report: dict[str, Any]) -> tuple[dict[str, Any] | None, str]:
+        from config.deployment_edit import set_motor_direction
+
+        new = report["inferred_direction"]
+        try:
+            old, written = set_motor_direction(self.args.write, new)
+        except ConfigError as exc:
+            return None, f"scorbotctl: commission --write: {exc}"
+        before = list(old) if old is not None else report["configured_direction"]
+        changed = [j + 1 for j in range(3) if before[j] != written[j]]
+        where = self.args.write
+        if changed:
+            message = (f"{where}: motor_direction {before} -> {list(written)} (joint(s) "
+                       f"{', '.join(map(str, changed))} changed); restart scorbotd to use it")
+        else:
+            message = f"{where}: motor_direction {list(written)} (unchanged)"
+        return {"file": str(where), "before": before, "after": list(written), "changed_joints": changed,
+                "message": message}, message
 
     def wait_idle(self, reply_before: Any) -> dict[str, Any]:
         """Poll status (a progress bar on stderr) until nothing is in progress.  An activity counts
@@ -326,6 +384,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("trajectory", help="a shipped name (paper) or a YAML file")
     run.add_argument("--controller", choices=protocol.CONTROLLERS, default="dhp")
     run.add_argument("--wait", action="store_true", help="wait for the end; print the indices beside Table 1")
+    com = sub.add_parser("commission", parents=[common],
+                         help="measure the motor directions with small pulses (from DISABLED, before homing)")
+    com.add_argument("--joint", type=int, choices=(1, 2, 3), help="only this joint (default: 1, 2, 3)")
+    com.add_argument("--write", metavar="FILE", help="write the inferred directions into this deployment file")
     watch = sub.add_parser("watch", parents=[common], help="live status until Ctrl-C")
     watch.add_argument("--interval", type=positive_seconds, default=0.25, help="seconds between updates")
     watch.add_argument("--count", type=int, default=None, help="stop after this many updates")
@@ -345,7 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
 COMMANDS: dict[str, Callable[[Ctl], int]] = {
     "status": Ctl.status, "start": Ctl.simple, "stop": Ctl.simple, "reset": Ctl.simple, "estop": Ctl.simple,
     "home": Ctl.simple, "run": Ctl.run, "watch": Ctl.watch, "runs": Ctl.runs, "report": Ctl.report,
-    "simulate": Ctl.simulate,
+    "simulate": Ctl.simulate, "commission": Ctl.commission,
 }
 
 

@@ -101,3 +101,24 @@ def format_result(result: Mapping[str, Any]) -> str:
 def metrics_json(indices: QualityIndices) -> dict[str, list[float]]:
     """The ``metrics`` object of ``scorbotctl simulate --json``."""
     return {name: [float(v) for v in values] for name, values in indices.as_dict().items()}
+
+
+def format_commission(report: dict[str, Any]) -> str:
+    """The commissioning report as a table: one row per joint and pulse sign."""
+    lines = [f"{'joint':>5} {'sign':>4} {'counts':>8} {'direction':>9} {'rad/s per u':>12} "
+             f"{'switch':>6}  plausible"]
+    for r in report.get("joints", []):
+        inferred = r.get("inferred_direction")
+        rate = r.get("rate_rad_s_per_u")
+        for sign in ("+", "-"):
+            counts = (r.get("counts") or {}).get(sign)
+            shown = "-" if counts is None else f"{counts:+d}"
+            first = sign == "+"
+            lines.append(f"{r['joint'] if first else '':>5} {sign:>4} {shown:>8} "
+                         f"{(f'{inferred:+d}' if inferred is not None else '?') if first else '':>9} "
+                         f"{(f'{rate:+.3g}' if rate else '-') if first else '':>12} "
+                         f"{('closed' if r.get('switch_seen') else 'open') if first else '':>6}  "
+                         f"{('yes' if r.get('plausible') else 'NO ' + (r.get('reason') or 'not measured')) if first else ''}")
+    lines.append(f"configured motor_direction {report.get('configured_direction')}, inferred "
+                 f"{report.get('inferred_direction')}: {report.get('end')}")
+    return "\n".join(lines)

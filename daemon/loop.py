@@ -440,6 +440,8 @@ class ControlLoop:
             # The encoder's zero can no longer be trusted.
             self._measured.unhome([joint - 1] if joint else range(3), f"encoder zero lost: {kind.replace('_', ' ')}",
                                   keep_calibration=kind in ("home_switch", "hard_limit"))
+        if before is State.COMMISSIONING and tr.after is not State.COMMISSIONING:
+            self._activity.end_commission(f"{kind}: {cause}")
         if tr.after is State.STOPPING and before is not State.STOPPING:
             self._activity.enter_stopping(now)
         elif tr.after in LATCHED and before not in LATCHED:
@@ -466,12 +468,15 @@ class ControlLoop:
         if self._shutdown.is_set() and kind != "estop":
             return OperatorReply.refused("the daemon is shutting down")
         event = {"start": Event.START, "stop": Event.STOP, "home": Event.HOME, "run": Event.RUN,
-                 "estop": Event.ESTOP}[kind]
+                 "estop": Event.ESTOP, "commission": Event.COMMISSION}[kind]
         if kind == "estop":
             self._fault("operator_estop", f"operator estop from {p.request.source}", now)
             return OperatorReply.success("emergency stop latched; run scorbotctl reset when safe",
                                          state=m.state.name)
         before = m.state
+        if kind == "commission" and self._measured.fb is None:
+            return OperatorReply.refused(f"state {before.name}: no feedback from the device "
+                                         f"({self._measured.read_error or 'not read yet'})", state=before.name)
         tr = m.handle(event, homed=tuple(self._measured.homed), reason="operator_stop")
         if not tr.accepted:
             message = tr.message
@@ -483,7 +488,12 @@ class ControlLoop:
             self._activity.holder.reset()  # no commands in flight from before the power-on, no old position
             self._activity.enter_enabled(now)
             self._cycle_since_enable = 0
+        elif kind == "commission":
+            self._activity.begin_commission(tuple(p.request.joints), now)
+            self._cycle_since_enable = 0
         elif kind == "stop":
+            if before is State.COMMISSIONING:
+                self._activity.end_commission(f"operator stop from {p.request.source}")
             if tr.after is State.STOPPING and before is not State.STOPPING:
                 self._activity.end_reason = "operator_stop"
                 self._activity.enter_stopping(now)
@@ -514,7 +524,10 @@ class ControlLoop:
 
     def _shutdown_step(self, now: float) -> None:
         st = self._machine.state
-        if st in (State.HOMING, State.RUNNING):
+        if st is State.COMMISSIONING:
+            self._machine.handle(Event.STOP)
+            self._activity.end_commission("shutdown")
+        elif st in (State.HOMING, State.RUNNING):
             self._activity.stop("shutdown", now)
         elif st is State.ENABLED:
             self._machine.handle(Event.STOP)
@@ -582,7 +595,7 @@ class ControlLoop:
             tuple(m.homed), tuple(self._machine.faults), floats3(m.q), floats3(m.qd),
             ZERO3 if out is None else floats3(out.e), ZERO3 if out is None else floats3(out.s), self._u_written,
             self._timing.stats, self._sessions.run_parts(self._activity.progress(now)), self._sessions.last_result(),
-            tuple(m.unhomed_why))
+            tuple(m.unhomed_why), self._activity.commission_report)
 
     def _initial_status(self) -> None:
         self._status_lock = threading.Lock()    # status() only: the cycle never waits on it
@@ -594,7 +607,7 @@ class ControlLoop:
 #: fields of StatusSnapshot before the status turns them into its own types (``run`` as
 #: RunInfo's fields, ``unhomed_why`` per joint), without ``driver``.
 _Published = collections.namedtuple(
-    "_Published", "state cycle time_s homed faults q qd e s u loop run last_result unhomed_why")
+    "_Published", "state cycle time_s homed faults q qd e s u loop run last_result unhomed_why commission")
 
 
 def _status_of(pub: _Published, driver: str) -> StatusSnapshot:
@@ -603,7 +616,7 @@ def _status_of(pub: _Published, driver: str) -> StatusSnapshot:
         state=pub.state.name, cycle=pub.cycle, time_s=pub.time_s, homed=pub.homed, faults=pub.faults,
         q=pub.q, qd=pub.qd, e=pub.e, s=pub.s, u=pub.u, loop=pub.loop,
         run=None if pub.run is None else RunInfo(*pub.run), last_result=pub.last_result, driver=driver,
-        unhomed_why=tuple(unhomed_reasons(pub.unhomed_why, pub.homed)))
+        unhomed_why=tuple(unhomed_reasons(pub.unhomed_why, pub.homed)), commission=pub.commission)
 
 
 def _guarded(step: Callable[..., object], *args: Any) -> bool:

@@ -20,7 +20,7 @@ import numpy as np
 
 from controller import plant_model
 from controller.arm import ArmConfig
-from daemon.safety import POWERED, SafetyConfig, SafetyMachine
+from daemon.safety import POWERED, SafetyConfig, SafetyMachine, State
 from daemon.velocity import VelocityEstimator
 from drivers.base import Driver, Feedback, Vec3
 
@@ -30,8 +30,9 @@ FaultSink = Callable[..., None]
 #: The encoder-jump check allows the motion of at most this many periods, however long since the
 #: last good read (after a 2 s outage 5 v_max dt let a wrong zero of 10 rad through).
 JUMP_CHECK_MAX_PERIODS = 3
-#: Failed reads for longer than this many periods lose an incremental encoder's zero (the device
-#: may have rebooted with its counters at 0, or the arm moved unobserved).
+#: Failed reads for longer than this many periods (or than safety.driver_miss_span_s, if longer)
+#: lose an incremental encoder's zero (the device may have rebooted with its counters at 0, or
+#: the arm moved unobserved).
 OUTAGE_UNHOMES_PERIODS = 5
 #: The serial box's clock wraps at 2^32 us; a step back by that much is a wrap, not a reboot.
 DEVICE_CLOCK_WRAP_S = 2 ** 32 * 1e-6
@@ -87,6 +88,10 @@ class Measurement:
         self._prev_dev_time: float | None = None
         self._freeze_cycles = [0, 0, 0]
         self._freeze_window = safety.freeze_window_cycles(period_s)
+        # The jump check allows the motion of a few periods, and of any gap the miss span lets the
+        # loop ride out without a fault (the arm keeps moving meanwhile).
+        self._outage_unhomes_s = max(OUTAGE_UNHOMES_PERIODS * period_s, safety.driver_miss_span_s)
+        self._jump_dt_cap = max(JUMP_CHECK_MAX_PERIODS * period_s, safety.driver_miss_span_s + period_s)
         # Per-joint thresholds, computed once (the same expressions, the same floats).
         self._jump_rate = tuple(safety.encoder_jump_factor * v for v in arm.limits.v_max_rad_s)
         lim, hm = arm.limits, safety.hard_limit_margin_rad
@@ -133,7 +138,7 @@ class Measurement:
             ddev = fb.device_time_s - self._prev_dev_time
             if 0.0 < ddev < 10.0 * self._h:
                 dt = ddev
-        self._jump_check(q_raw, min(max(dt, self._h), JUMP_CHECK_MAX_PERIODS * self._h), now)
+        self._jump_check(q_raw, min(max(dt, self._h), self._jump_dt_cap), now)
         self._freeze_check(fb, u_written, now)
         self._prev_q_raw, self._prev_counts = q_raw, fb.counts
         self._prev_time, self._prev_dev_time = now, fb.device_time_s
@@ -168,7 +173,7 @@ class Measurement:
             return
         why = ""
         gap = now - self._prev_time
-        if self.failed_reads and gap > OUTAGE_UNHOMES_PERIODS * self._h:
+        if self.failed_reads and gap > self._outage_unhomes_s:
             why = f"no feedback for {gap:.3g} s"
         elif self._prev_dev_time is not None and fb.device_time_s < self._prev_dev_time:
             back = self._prev_dev_time - fb.device_time_s
@@ -198,7 +203,9 @@ class Measurement:
         if counts[0] != prev[0] and counts[1] != prev[1] and counts[2] != prev[2]:
             self._freeze_cycles = [0, 0, 0]    # every encoder moved (the usual cycle): G not needed
             return
-        g = plant_model.gravity(self._model, self.q)
+        # While commissioning the pose is not known (not homed, the direction being measured):
+        # the drive itself counts, not its part beyond the model's gravity.
+        g = (0.0, 0.0, 0.0) if self._machine.state is State.COMMISSIONING else plant_model.gravity(self._model, self.q)
         for j in range(3):
             pushing = abs(u_written[j] - g[j]) > self._safety.encoder_freeze_u
             if pushing and counts[j] == prev[j]:

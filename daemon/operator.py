@@ -15,8 +15,8 @@ from typing import Any, Literal
 
 from controller.trajectory import Trajectory
 
-RequestKind = Literal["start", "stop", "home", "run", "reset", "estop"]
-REQUEST_KINDS: tuple[str, ...] = ("start", "stop", "home", "run", "reset", "estop")
+RequestKind = Literal["start", "stop", "home", "run", "reset", "estop", "commission"]
+REQUEST_KINDS: tuple[str, ...] = ("start", "stop", "home", "run", "reset", "estop", "commission")
 
 ReplyCode = Literal["ok", "refused", "bad_request", "internal"]
 
@@ -32,6 +32,7 @@ class OperatorRequest:
             from ENABLED: power off), "home", "run", "reset" (FAULT/ESTOP -> DISABLED), "estop".
         trajectory: for "run": already parsed and validated against the arm by the caller.
         controller: for "run": "pd", "dhp" or "mnn".
+        joints: for "commission" (from DISABLED: bounded pulses measure the motor directions).
         peer_uid: the socket peer's uid (for the log), None for in-process callers.
         source: who asked ("socket", "signal", "simulate", "test", ...).
     """
@@ -41,6 +42,7 @@ class OperatorRequest:
     controller: str | None = None
     peer_uid: int | None = None
     source: str = "api"
+    joints: tuple[int, ...] = (1, 2, 3)     # for "commission": the joints to pulse, in order
 
 
 @dataclass(frozen=True)
@@ -157,6 +159,7 @@ class StatusSnapshot:
     last_result: RunResult | None = None
     driver: str = ""
     unhomed_why: tuple[str, ...] = ()   # why joints lost their zero (outage, device reboot, a fault)
+    commission: dict[str, Any] | None = None   # the last commissioning's report (daemon/commission.py)
 
     def to_dict(self) -> dict[str, Any]:
         def clean(v: Vec3) -> list[float | None]:
@@ -169,7 +172,7 @@ class StatusSnapshot:
             "u": clean(self.u), "loop": self.loop.to_dict(),
             "run": self.run.to_dict() if self.run else None,
             "last_result": self.last_result.to_dict() if self.last_result else None,
-            "driver": self.driver, "unhomed_why": list(self.unhomed_why),
+            "driver": self.driver, "unhomed_why": list(self.unhomed_why), "commission": self.commission,
         }
 
 

@@ -44,9 +44,10 @@ COMMANDS: dict[str, frozenset[str]] = {
     "reset": frozenset(),
     "estop": frozenset(),
     "run": frozenset({"trajectory", "controller"}),
+    "commission": frozenset({"joint"}),
 }
 #: Commands that can set the arm in motion; the server logs the peer uid of each.
-MOTION_COMMANDS = frozenset({"start", "home", "run"})
+MOTION_COMMANDS = frozenset({"start", "home", "run", "commission"})
 CONTROLLERS = ("dhp", "pd", "mnn")
 
 
@@ -194,6 +195,10 @@ def _check_args(cmd: str, args: Mapping[str, Any], rid: Any) -> None:
         ctrl = args.get("controller")
         if ctrl is not None and ctrl not in CONTROLLERS:
             raise ProtocolError(BAD_REQUEST, f"run: 'controller' must be one of {', '.join(CONTROLLERS)}", rid)
+    if cmd == "commission" and args.get("joint") is not None:
+        joint = args["joint"]
+        if isinstance(joint, bool) or joint not in (1, 2, 3):
+            raise ProtocolError(BAD_REQUEST, "commission: 'joint' must be 1, 2 or 3 (or absent: all three)", rid)
     if cmd == "runs" and "limit" in args:
         limit = args["limit"]
         if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= 10000:

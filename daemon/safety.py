@@ -10,6 +10,9 @@ States (``State``; the telemetry stores the integer code):
               or FAULT (category 1).
     FAULT     latched: power off, outputs zero.  Only ``reset`` leaves it, to DISABLED.
     ESTOP     latched emergency stop: as FAULT, and the device was told to latch its e-stop.
+    COMMISSIONING  power on, no law: bounded open-loop pulses measure the motor directions
+              (daemon/commission.py); entered only from DISABLED, ends in DISABLED.  Every fault
+              powers off at once (a controlled stop needs the very direction being measured).
 
 Rules (enforced here, tested by hypothesis over random event sequences):
 
@@ -34,6 +37,7 @@ import math
 from dataclasses import dataclass, field
 
 from config.schema import spec
+from daemon.commission import CommissionSettings
 from daemon.operator import FaultRecord
 
 Vec3 = tuple[float, float, float]
@@ -49,10 +53,11 @@ class State(enum.IntEnum):
     STOPPING = 4
     FAULT = 5
     ESTOP = 6
+    COMMISSIONING = 7
 
 
 #: States with axis power on.
-POWERED = frozenset({State.ENABLED, State.HOMING, State.RUNNING, State.STOPPING})
+POWERED = frozenset({State.ENABLED, State.HOMING, State.RUNNING, State.STOPPING, State.COMMISSIONING})
 #: Latched states: only RESET leaves them.
 LATCHED = frozenset({State.FAULT, State.ESTOP})
 #: Fault kinds expected to persist while braking for them: a joint beyond its soft limit is still
@@ -77,6 +82,8 @@ class Event(enum.Enum):
     STOP2 = "stop2"            # category-2 stop: trajectory finished or stale
     STOPPED = "stopped"        # the braking profile has ended (the loop reports it)
     HOMING_DONE = "homing_done"
+    COMMISSION = "commission"  # operator: measure the motor directions (scorbotctl commission)
+    COMMISSION_DONE = "commission_done"   # the pulses are over (or refused): power off
 
 
 S, E = State, Event
@@ -89,6 +96,14 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.DISABLED, E.ESTOP): S.ESTOP,
     (S.DISABLED, E.FAULT0): S.FAULT,
     (S.DISABLED, E.FAULT1): S.FAULT,
+    (S.DISABLED, E.COMMISSION): S.COMMISSIONING,
+
+    # No controlled stop while commissioning: braking needs the motor direction it measures.
+    (S.COMMISSIONING, E.COMMISSION_DONE): S.DISABLED,
+    (S.COMMISSIONING, E.STOP): S.DISABLED,
+    (S.COMMISSIONING, E.ESTOP): S.ESTOP,
+    (S.COMMISSIONING, E.FAULT0): S.FAULT,
+    (S.COMMISSIONING, E.FAULT1): S.FAULT,
 
     (S.ENABLED, E.STOP): S.DISABLED,
     (S.ENABLED, E.HOME): S.HOMING,
@@ -211,6 +226,8 @@ class SafetyConfig:
                                      doc="failed driver calls latch driver_timeout only once no reply came for this "
                                          "long; the cycles in between reuse the last sample (keep it under the "
                                          "device watchdog, 50 ms) [s]; 0: the first failed call")
+    commission: CommissionSettings = spec(default_factory=CommissionSettings,
+                                          doc="limits of scorbotctl commission (daemon/commission.py)")
     homing_accel_rad_s2: float = spec(0.5, gt=0.0, le=10.0, doc="acceleration of the homing velocity ramps")
     homing_backoff_max_rad: float = spec(0.2, gt=0.0, le=1.0,
                                          doc="back-off travel (and travel off a switch closed at start) after which homing fails")
@@ -321,8 +338,10 @@ class SafetyMachine:
             return f"state DISABLED: run scorbotctl start first (power on and hold)"
         if st is State.ENABLED and event is Event.START:
             return "state ENABLED: already powered and holding"
-        if st in (State.HOMING, State.RUNNING, State.STOPPING):
+        if st in (State.HOMING, State.RUNNING, State.STOPPING, State.COMMISSIONING):
             return f"state {st.name}: busy; wait for it to end or run scorbotctl stop"
+        if event is Event.COMMISSION:
+            return f"state {st.name}: commission only from DISABLED: run scorbotctl stop first"
         return f"state {st.name}: {event.value} is not allowed"
 
 

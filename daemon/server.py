@@ -91,6 +91,11 @@ class CommandHandler:
             return Reply(True, protocol.OK, "", {"runs": self._runs(request.args.get("limit", 50))}, request.id)
         if request.cmd == "run":
             return self._run(request, peer)
+        if request.cmd == "commission":
+            joint = request.args.get("joint")
+            op = OperatorRequest("commission", peer_uid=peer.uid, source="socket",
+                                 joints=(joint,) if joint is not None else (1, 2, 3))
+            return self._submit(op, request, peer)
         return self._submit(OperatorRequest(request.cmd, peer_uid=peer.uid, source="socket"), request, peer)
 
     def _status_dict(self) -> dict[str, Any]:

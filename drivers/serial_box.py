@@ -417,7 +417,13 @@ class ScorbotSerialDriver(Driver):
         except DriverIOError:
             raise
         except OSError as exc:  # SerialException, SerialTimeoutException, EIO
-            if self._open and not isinstance(exc, _write_timeout_type()):
+            if isinstance(exc, _write_timeout_type()):
+                # The port is there but did not take the frame in time (a full buffer, a busy
+                # host): a miss like an unanswered request, within the daemon's miss span.
+                self._in_doubt = True
+                raise DriverTimeout(f"{self.options.port}: writing to the serial box timed out after "
+                                    f"{self.options.write_timeout_s:g} s (option write_timeout_s)") from exc
+            if self._open:
                 # The device went away (unplugged, box reset): drop the port; reset reopens it.
                 self._port_lost = True
                 self._close_port()

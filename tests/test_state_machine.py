@@ -88,7 +88,7 @@ def test_random_sequences_keep_the_invariants(seq, homed, cause_present):
         if ev is Event.RESET and tr.accepted:
             assert after is State.DISABLED and not cause
             reset_since_latch = True
-        if ev is Event.START and tr.accepted:
+        if ev in (Event.START, Event.COMMISSION) and tr.accepted:   # the operator's explicit power-on
             assert reset_since_latch
             started_since_reset = True
         if after in POWERED:

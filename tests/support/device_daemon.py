@@ -27,7 +27,7 @@ SHIPPED = ROOT / "config"
 TOLERANT_SAFETY = {"driver_miss_span_s": 0.5}
 TOLERANT_LOOP = {"period_s": 0.01, "overrun_fault_count": 100000, "gc_freeze": False}
 SERIAL_OVERRIDE = {"reply_timeout_s": 0.05, "watchdog_ms": 1000, "duty_permille_per_u": 1000.0,
-                   "duty_limit_permille": 1000}
+                   "duty_limit_permille": 1000, "write_timeout_s": 1.0}
 CAN_OVERRIDE = {"interface": "virtual", "sync_reply_timeout_s": 0.05, "heartbeat_timeout_s": 2.0}
 #: The CAN node's simulated arm: a long output watchdog (the serial box gets its own by SET_WATCHDOG).
 CAN_SIM = {"watchdog_timeout_s": 1.0}
