@@ -263,6 +263,12 @@ class Driver(ABC):
         driver_timeout fault ("" for a driver without deadlines)."""
         return ""
 
+    def describe_deadline(self, option: str, configured_s: float | None, max_misses: int) -> str:
+        """``timeout_settings`` text of a driver whose deadline option is ``option``."""
+        derived = "" if configured_s is not None else " (derived from the period)"
+        return (f"driver options {option} = {self.reply_deadline_s(configured_s):g} s{derived}, "
+                f"max_consecutive_misses = {max_misses}")
+
     def reply_deadline_s(self, configured_s: float | None) -> float:
         """One reply's deadline [s]: ``configured_s`` when set, else :data:`REPLY_DEADLINE_FRACTION`
         of the loop period (at least :data:`MIN_REPLY_DEADLINE_S`)."""

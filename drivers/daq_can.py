@@ -134,9 +134,7 @@ class DaqCanDriver(Driver):
 
     def timeout_settings(self) -> str:
         o = self.options
-        derived = "" if o.sync_reply_timeout_s is not None else " (derived from the period)"
-        return (f"driver options sync_reply_timeout_s = {self.sync_reply_timeout_s:g} s{derived}, "
-                f"max_consecutive_misses = {o.max_consecutive_misses}")
+        return self.describe_deadline("sync_reply_timeout_s", o.sync_reply_timeout_s, o.max_consecutive_misses)
 
     @property
     def sync_reply_timeout_s(self) -> float:

@@ -115,9 +115,7 @@ class ScorbotSerialDriver(Driver):
 
     def timeout_settings(self) -> str:
         o = self.options
-        derived = "" if o.reply_timeout_s is not None else " (derived from the period)"
-        return (f"driver options reply_timeout_s = {self.reply_timeout_s:g} s{derived}, "
-                f"max_consecutive_misses = {o.max_consecutive_misses}")
+        return self.describe_deadline("reply_timeout_s", o.reply_timeout_s, o.max_consecutive_misses)
 
     @property
     def reply_timeout_s(self) -> float:
