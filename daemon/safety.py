@@ -10,6 +10,9 @@ States (``State``; the telemetry stores the integer code):
               or FAULT (category 1).
     FAULT     latched: power off, outputs zero.  Only ``reset`` leaves it, to DISABLED.
     ESTOP     latched emergency stop: as FAULT, and the device was told to latch its e-stop.
+    COMMISSIONING  power on, no law: bounded open-loop pulses measure the motor directions
+              (daemon/commission.py); entered only from DISABLED, ends in DISABLED.  Every fault
+              powers off at once (a controlled stop needs the very direction being measured).
 
 Rules (enforced here, tested by hypothesis over random event sequences):
 
@@ -34,6 +37,7 @@ import math
 from dataclasses import dataclass, field
 
 from config.schema import spec
+from daemon.commission import CommissionSettings
 from daemon.operator import FaultRecord
 
 Vec3 = tuple[float, float, float]
@@ -49,10 +53,11 @@ class State(enum.IntEnum):
     STOPPING = 4
     FAULT = 5
     ESTOP = 6
+    COMMISSIONING = 7
 
 
 #: States with axis power on.
-POWERED = frozenset({State.ENABLED, State.HOMING, State.RUNNING, State.STOPPING})
+POWERED = frozenset({State.ENABLED, State.HOMING, State.RUNNING, State.STOPPING, State.COMMISSIONING})
 #: Latched states: only RESET leaves them.
 LATCHED = frozenset({State.FAULT, State.ESTOP})
 #: Fault kinds expected to persist while braking for them: a joint beyond its soft limit is still
@@ -77,6 +82,8 @@ class Event(enum.Enum):
     STOP2 = "stop2"            # category-2 stop: trajectory finished, or its start did not settle
     STOPPED = "stopped"        # the braking profile has ended (the loop reports it)
     HOMING_DONE = "homing_done"
+    COMMISSION = "commission"  # operator: measure the motor directions (scorbotctl commission)
+    COMMISSION_DONE = "commission_done"   # the pulses are over (or refused): power off
 
 
 S, E = State, Event
@@ -89,6 +96,14 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (S.DISABLED, E.ESTOP): S.ESTOP,
     (S.DISABLED, E.FAULT0): S.FAULT,
     (S.DISABLED, E.FAULT1): S.FAULT,
+    (S.DISABLED, E.COMMISSION): S.COMMISSIONING,
+
+    # No controlled stop while commissioning: braking needs the motor direction it measures.
+    (S.COMMISSIONING, E.COMMISSION_DONE): S.DISABLED,
+    (S.COMMISSIONING, E.STOP): S.DISABLED,
+    (S.COMMISSIONING, E.ESTOP): S.ESTOP,
+    (S.COMMISSIONING, E.FAULT0): S.FAULT,
+    (S.COMMISSIONING, E.FAULT1): S.FAULT,
 
     (S.ENABLED, E.STOP): S.DISABLED,
     (S.ENABLED, E.HOME): S.HOMING,
@@ -140,7 +155,11 @@ class FaultSpec:
 
 #: Every fault the daemon latches.  Category 2 stops are not faults (nothing latches).
 FAULTS: dict[str, FaultSpec] = {
-    "driver_timeout": FaultSpec(0, "the device did not answer in time", "check the cable and the device, then reset"),
+    "driver_timeout": FaultSpec(0, "the device did not answer for longer than safety.driver_miss_span_s",
+                                "check the cable and the device's power; on a loaded host grant the loop "
+                                "SCHED_FIFO and locked memory (loop.realtime_priority, loop.lock_memory, the unit's "
+                                "LimitRTPRIO/LimitMEMLOCK); the deadlines are the driver's reply_timeout_s / "
+                                "sync_reply_timeout_s and max_consecutive_misses; then reset"),
     "driver_io": FaultSpec(0, "the device link failed", "check the port or bus, then reset"),
     "device_fault": FaultSpec(0, "the device latched a fault (watchdog, amplifier, over-current, encoder, heartbeat)",
                               "remove the cause, then reset (reset clears the device latch)"),
@@ -206,6 +225,12 @@ class SafetyConfig:
     start_settle_timeout_s: float = spec(10.0, gt=0.0, le=120.0,
                                          doc="after the approach's planned end, the time the arm has to settle; "
                                              "then the run is refused with the reason (category-2 stop)")
+    driver_miss_span_s: float = spec(0.03, ge=0.0, le=1.0,
+                                     doc="failed driver calls latch driver_timeout only once no reply came for this "
+                                         "long; the cycles in between reuse the last sample (keep it under the "
+                                         "device watchdog, 50 ms) [s]; 0: the first failed call")
+    commission: CommissionSettings = spec(default_factory=CommissionSettings,
+                                          doc="limits of scorbotctl commission (daemon/commission.py)")
     homing_accel_rad_s2: float = spec(0.5, gt=0.0, le=10.0, doc="acceleration of the homing velocity ramps")
     homing_backoff_max_rad: float = spec(0.2, gt=0.0, le=1.0,
                                          doc="back-off travel (and travel off a switch closed at start) after which homing fails")
@@ -316,8 +341,10 @@ class SafetyMachine:
             return f"state DISABLED: run scorbotctl start first (power on and hold)"
         if st is State.ENABLED and event is Event.START:
             return "state ENABLED: already powered and holding"
-        if st in (State.HOMING, State.RUNNING, State.STOPPING):
+        if st in (State.HOMING, State.RUNNING, State.STOPPING, State.COMMISSIONING):
             return f"state {st.name}: busy; wait for it to end or run scorbotctl stop"
+        if event is Event.COMMISSION:
+            return f"state {st.name}: commission only from DISABLED: run scorbotctl stop first"
         return f"state {st.name}: {event.value} is not allowed"
 
 
