@@ -160,6 +160,84 @@ class Trajectory:
         """True while the payload is carried (dp = 1)."""
         return any(iv.from_s <= t < iv.to_s for iv in self.load)
 
+    def __reduce__(self) -> tuple[object, tuple[object, ...]]:
+        # Pickled as a few arrays, not one object per segment: the service hands a validated
+        # trajectory to the loop process, which unpickles it between two cycles; 10,000
+        # Segment objects took longer than a period to unpickle, these arrays a memcpy.
+        # The segments come back one at a time when the loop samples them (_PackedSegments).
+        segs = self.segments
+        kinds = np.array([_KIND_CODES[s.kind] for s in segs], dtype=np.int8)
+        times = np.array([(s.t0_s, s.t1_s) for s in segs], dtype=np.float64)
+        points = np.array([(*s.q0, *s.q1, *(s.c0 or _NAN3), *(s.c1 or _NAN3)) for s in segs], dtype=np.float64)
+        labels = "\n".join(s.label for s in segs)
+        return _unpack_trajectory, (self.name, kinds, times, points, labels, self.load, self.geometry)
+
+
+_KIND_CODES = {"hold": 0, "move": 1, "line": 2}
+_KINDS = ("hold", "move", "line")
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+class _PackedSegments:
+    """A trajectory's segments as arrays (see :meth:`Trajectory.__reduce__`); indexing builds the
+    :class:`Segment` (the same floats as the original's) and keeps the last few."""
+
+    def __init__(self, kinds: np.ndarray, times: np.ndarray, points: np.ndarray, labels: str) -> None:
+        self._kinds, self._times, self._points = kinds, times, points
+        self._labels = labels
+        self._label_starts: list[int] | None = None
+        self._made: dict[int, Segment] = {}
+
+    def __len__(self) -> int:
+        return len(self._kinds)
+
+    def __getitem__(self, i: int) -> Segment:
+        n = len(self._kinds)
+        if i < 0:
+            i += n
+        if not 0 <= i < n:
+            raise IndexError(i)
+        seg = self._made.get(i)
+        if seg is None:
+            seg = self._make(i)
+            if len(self._made) >= 8:
+                self._made.clear()
+            self._made[i] = seg
+        return seg
+
+    def __iter__(self):  # type: ignore[no-untyped-def]
+        return (self[i] for i in range(len(self)))
+
+    def _label(self, i: int) -> str:
+        if self._label_starts is None:   # once, when a label is first asked for
+            starts, at = [0], self._labels.find("\n")
+            while at >= 0:
+                starts.append(at + 1)
+                at = self._labels.find("\n", at + 1)
+            self._label_starts = starts
+        start = self._label_starts[i]
+        end = self._label_starts[i + 1] - 1 if i + 1 < len(self._label_starts) else len(self._labels)
+        return self._labels[start:end]
+
+    def _make(self, i: int) -> Segment:
+        p = self._points[i].tolist()
+        kind = _KINDS[int(self._kinds[i])]
+        c0 = None if math.isnan(p[6]) else (p[6], p[7], p[8])
+        c1 = None if math.isnan(p[9]) else (p[9], p[10], p[11])
+        t0, t1 = self._times[i].tolist()
+        return Segment(self._label(i), kind, t0, t1, (p[0], p[1], p[2]), (p[3], p[4], p[5]), c0, c1)  # type: ignore[arg-type]
+
+
+def _unpack_trajectory(name: str, kinds: np.ndarray, times: np.ndarray, points: np.ndarray, labels: str,
+                       load: tuple[LoadInterval, ...], geometry: Geometry) -> Trajectory:
+    traj = Trajectory.__new__(Trajectory)
+    traj.name = name
+    traj.segments = _PackedSegments(kinds, times, points, labels)  # type: ignore[assignment]
+    traj.load = tuple(load)
+    traj.geometry = geometry
+    traj._starts = times[:, 0]  # type: ignore[assignment]   # bisect works on the array
+    return traj
+
 
 # --------------------------------------------------------------------------- planning helpers
 
