@@ -69,19 +69,49 @@ class ChunkBuffer(dict):
     rows: np.ndarray
 
 
-def _alloc(n: int, k: int, m: int) -> ChunkBuffer:
-    rows = np.zeros((n, sum(_ROW_WIDTHS)))
+def _other_fields(k: int, m: int) -> list[tuple[str, tuple[int, ...], np.dtype]]:
+    """The fields that are not columns of ``rows``: name, per-row shape, dtype (FIELDS order)."""
+    out = []
+    for name, (shape, dtype) in FIELDS.items():
+        if name not in ROW_FIELDS:
+            out.append((name, tuple(k if d == "k" else m if d == "m" else int(d) for d in shape), np.dtype(dtype)))
+    return out
+
+
+def _aligned(nbytes: int) -> int:
+    return -(-nbytes // 8) * 8
+
+
+def chunk_bytes(n: int, k: int, m: int) -> int:
+    """Bytes one chunk of ``n`` records takes in a flat buffer (:func:`_alloc` with ``into``)."""
+    total = _aligned(n * sum(_ROW_WIDTHS) * 8)
+    for _name, dims, dtype in _other_fields(k, m):
+        total += _aligned(n * int(np.prod(dims, dtype=np.int64)) * dtype.itemsize)
+    return total
+
+
+def _alloc(n: int, k: int, m: int, into: Any = None) -> ChunkBuffer:
+    """A chunk's arrays: zeros, or views laid out in the writable buffer ``into`` (at least
+    :func:`chunk_bytes` long: the loop process's shared-memory telemetry ring)."""
+    offset = 0
+
+    def array(shape: tuple[int, ...], dtype: Any) -> np.ndarray:
+        nonlocal offset
+        if into is None:
+            return np.zeros(shape, dtype=dtype)
+        arr = np.ndarray(shape, dtype=dtype, buffer=into, offset=offset)
+        offset += _aligned(arr.nbytes)
+        return arr
+
+    rows = array((n, sum(_ROW_WIDTHS)), np.float64)
     views, col = {}, 0
     for name, width in zip(ROW_FIELDS, _ROW_WIDTHS):
         views[name] = rows[:, col] if not FIELDS[name][0] else rows[:, col:col + width]
         col += width
+    others = {name: array((n, *dims), dtype) for name, dims, dtype in _other_fields(k, m)}
     out = ChunkBuffer()
-    for name, (shape, dtype) in FIELDS.items():   # keys in FIELDS order, as the files list them
-        if name in views:
-            out[name] = views[name]
-        else:
-            dims = tuple(k if d == "k" else m if d == "m" else d for d in shape)
-            out[name] = np.zeros((n, *dims), dtype=dtype)
+    for name in FIELDS:   # keys in FIELDS order, as the files list them
+        out[name] = views[name] if name in views else others[name]
     out.rows = rows
     return out
 
@@ -166,6 +196,29 @@ class Session:
         self.records += 1
         if self._i >= self.chunk_cycles:
             self._flush()
+
+    def take_chunk(self, src: ChunkBuffer, n: int, timeout_s: float) -> bool:
+        """Copy the first ``n`` records of a chunk recorded elsewhere (the loop process's
+        telemetry ring, :mod:`daemon.server_process.telemetry_drain`) and queue them for writing.
+
+        Returns:
+            False when no buffer came free within ``timeout_s`` [s] (the writer is behind): the
+            records are lost and counted in ``records_lost``.
+        """
+        buf = self._buf
+        if buf is None:
+            try:
+                buf = self._pool.get(timeout=timeout_s)
+            except queue.Empty:
+                self.records_lost += n
+                return False
+        buf.rows[:n] = src.rows[:n]
+        for name, _dims, _dtype in _other_fields(self.k, self.m):
+            buf[name][:n] = src[name][:n]
+        self._buf, self._i = buf, n
+        self.records += n
+        self._flush()
+        return True
 
     def record(self, values: dict[str, Any]) -> None:
         """Write one cycle's values (field name -> scalar or row); missing fields stay zero."""
