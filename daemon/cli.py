@@ -147,6 +147,26 @@ class Ctl:
         self.emit(final, "homed")
         return EXIT_OK
 
+    def stop_now(self) -> int:
+        """stop and estop: straight to the loop process's stop socket (no connection slot, no
+        server process in the way), confirmed by the loop's answer with the resulting state;
+        the operator socket only when the daemon has no stop socket."""
+        from daemon.ipc import stop_datagram
+
+        path = stop_datagram.stop_socket_path(self.args.socket or client_socket_path())
+        try:
+            answer = stop_datagram.send(path, self.args.command, timeout_s=min(self.args.timeout, 5.0))
+        except (FileNotFoundError, ConnectionRefusedError):
+            return self.simple()
+        except PermissionError as exc:
+            raise DaemonUnreachable(f"permission denied on {path}: join the socket's group "
+                                    "(usermod -aG scorbot $USER, then log in again)") from exc
+        except TimeoutError as exc:
+            raise DaemonUnreachable(str(exc)) from exc
+        data = {"state": answer.state, "cycle": answer.cycle, "via": "stop socket", "datagrams": answer.tries,
+                "latency_s": max(0, answer.taken_ns - answer.sent_ns) * 1e-9}
+        return self.finish(Reply(answer.ok, protocol.OK if answer.ok else protocol.REFUSED, answer.message, data))
+
     def run(self) -> int:
         spec_: Any = self.args.trajectory
         try:
@@ -343,7 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 COMMANDS: dict[str, Callable[[Ctl], int]] = {
-    "status": Ctl.status, "start": Ctl.simple, "stop": Ctl.simple, "reset": Ctl.simple, "estop": Ctl.simple,
+    "status": Ctl.status, "start": Ctl.simple, "stop": Ctl.stop_now, "reset": Ctl.simple, "estop": Ctl.stop_now,
     "home": Ctl.simple, "run": Ctl.run, "watch": Ctl.watch, "runs": Ctl.runs, "report": Ctl.report,
     "simulate": Ctl.simulate,
 }

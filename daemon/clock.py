@@ -78,11 +78,17 @@ class SimClock(Clock):
 class RealClock(Clock):
     """Absolute deadlines on ``time.monotonic_ns``; missed deadlines are counted and skipped.
 
+    ``spin_s`` > 0: sleep until ``spin_s`` before the deadline, then busy-wait for it (a core
+    is spent spinning for that long every period; ``loop.spin_wait_s``, docs/operations.md).
+
     The first :meth:`wait_next` sets the first deadline one period after the call.
     """
 
-    def __init__(self, period_s: float) -> None:
+    def __init__(self, period_s: float, spin_s: float = 0.0) -> None:
         super().__init__(period_s)
+        if not 0.0 <= spin_s < period_s:
+            raise ValueError(f"spin_s must be >= 0 and shorter than the period {period_s} s, got {spin_s!r}")
+        self._spin_ns = int(round(spin_s * 1e9))
         self._period_ns = int(round(self.period_s * 1e9))
         self._t0_ns = time.monotonic_ns()
         self._due_ns: int | None = None
@@ -109,8 +115,14 @@ class RealClock(Clock):
             missed = int(behind)
             self._due_ns += missed * self._period_ns
             self.missed_total += missed
-        remaining = self._due_ns - time.monotonic_ns()
+        remaining = self._due_ns - time.monotonic_ns() - self._spin_ns
         if remaining > 0:
             time.sleep(remaining * 1e-9)
+        if self._spin_ns:
+            # Sleep-then-spin: the last spin_s of the period busy-waits on the clock, so the
+            # wake-up does not depend on the scheduler's timer slack (costs that much CPU).
+            due = self._due_ns
+            while time.monotonic_ns() < due:
+                pass
         woke_ns = time.monotonic_ns()
         return Tick(max(0.0, (woke_ns - self._due_ns) * 1e-9), missed)

@@ -69,7 +69,10 @@ class LoopConfig:
     gc_freeze: bool = spec(True, doc="freeze and disable Python's GC while powered; collect while DISABLED")
     realtime_priority: int | None = spec(None, ge=1, le=99, doc="SCHED_FIFO priority of the loop thread (None: default)")
     cpu_affinity: tuple[int, ...] | None = spec(None, ge=0, doc="CPUs the loop thread may use (None: all)")
-    lock_memory: bool = spec(False, doc="mlockall the process (no page faults in a cycle)")
+    lock_memory: bool = spec(False, doc="mlockall the loop process (no page faults in a cycle)")
+    spin_wait_s: float = spec(0.0, ge=0.0, le=0.01,
+                              doc="busy-wait the last this-many seconds before each deadline instead of sleeping "
+                                  "(0: sleep only; costs a core that long every period; see docs/operations.md)")
     telemetry_chunk_cycles: int = spec(1000, ge=10, le=1_000_000, doc="records per telemetry chunk file")
     telemetry_buffer_cycles: int = spec(10000, ge=20, le=10_000_000, doc="records held in memory for the writer")
     seed: int = spec(0, ge=0, doc="seed of the controllers' random input weights")
@@ -97,11 +100,19 @@ class ControlLoop:
         config_snapshot: the whole config as plain data, copied into every run's header.json.
         keep_telemetry: also keep every session's records in memory (``last_session``);
             ``scorbotctl simulate`` uses it, the service does not.
+        telemetry: where sessions' chunks go instead of a :class:`TelemetryWriter` of its own
+            (the service's loop process: :class:`daemon.loop_process.ring_telemetry.RingTelemetry`).
+        status_sink: called with each cycle's :class:`Published` values (the loop process writes
+            them into the status shared memory).
+        cycle_inputs: called at the start of every cycle, before the operator requests are
+            taken, with the cycle's time (the loop process drains its stop socket there).
     """
 
     def __init__(self, *, arm: ArmConfig, driver: Driver, controllers: ControllersConfig, loop: LoopConfig,
                  safety: SafetyConfig, clock: Clock, run_root: Path | None,
-                 config_snapshot: dict | None = None, keep_telemetry: bool = False) -> None:
+                 config_snapshot: dict | None = None, keep_telemetry: bool = False, telemetry: Any = None,
+                 status_sink: Callable[[Published], None] | None = None,
+                 cycle_inputs: Callable[[float], None] | None = None) -> None:
         if abs(clock.period_s - loop.period_s) > 1e-12:
             raise ValueError(f"clock period {clock.period_s} s differs from loop.period_s {loop.period_s} s")
         self.arm, self.driver, self.controllers = arm, driver, controllers
@@ -117,7 +128,10 @@ class ControlLoop:
         self._limits = LimitChain(arm.limits, safety, driver.u_limit)
         self._machine = SafetyMachine()
         self._gc = GcGuard(loop.gc_freeze)
-        self._writer = TelemetryWriter(run_root, loop.telemetry_chunk_cycles, loop.telemetry_buffer_cycles)
+        self._writer = telemetry if telemetry is not None else TelemetryWriter(
+            run_root, loop.telemetry_chunk_cycles, loop.telemetry_buffer_cycles)
+        self._status_sink = status_sink
+        self._cycle_inputs = cycle_inputs
         self._requests = RequestQueue(self._writer)
         self._timing = CycleTiming(loop.stats_window_cycles)
         self._shutdown = threading.Event()
@@ -244,9 +258,7 @@ class ControlLoop:
                     return fut
                 name = request.controller or "dhp"
                 try:
-                    pending.controller = make_controller(name, self.controllers, self.model, self.config.seed,
-                                                         self.config.controller_delay_cycles,
-                                                         not self.driver.measures_velocity)
+                    pending.controller = self.new_tracker(name)
                 except ValueError as exc:
                     fut.set_result(OperatorReply.bad_request(str(exc)))
                     return fut
@@ -259,6 +271,29 @@ class ControlLoop:
         self._requests.put(pending)
         return fut
 
+    def new_tracker(self, name: str) -> TrackingController:
+        """A fresh tracking controller ``name`` as this loop builds them for a run (the service's
+        server process builds it with its copy of the loop, before the request crosses).
+
+        Raises:
+            ValueError: an unknown controller name or bad settings.
+        """
+        return make_controller(name, self.controllers, self.model, self.config.seed,
+                               self.config.controller_delay_cycles, not self.driver.measures_velocity)
+
+    def submit_prepared(self, request: OperatorRequest, *, controller: TrackingController | None = None,
+                        session: Session | None = None) -> concurrent.futures.Future:
+        """Queue a request already prepared elsewhere (the service's server process built the
+        controller and the run directory; the loop process hands them in): taken next cycle."""
+        fut: concurrent.futures.Future = concurrent.futures.Future()
+        self._requests.put(PendingRequest(request, fut, controller, session))
+        return fut
+
+    def latch_fault(self, kind: str, cause: str) -> None:
+        """Latch the fault ``kind`` now (loop thread only, inside a cycle: ``cycle_inputs``).
+        The loop process uses it when the server process is gone ("server_lost")."""
+        self._fault(kind, cause, self.clock.now())
+
     def status(self) -> StatusSnapshot:
         """The snapshot published at the end of the last cycle (thread-safe; the same object
         until the next cycle publishes)."""
@@ -267,7 +302,7 @@ class ControlLoop:
             cached = self._status_cache
             if cached is not None and cached[0] is pub:
                 return cached[1]
-            snap = _status_of(pub, self.driver.name)
+            snap = status_of(pub, self.driver.name)
             self._status_cache = (pub, snap)
             return snap
 
@@ -351,6 +386,8 @@ class ControlLoop:
         if self._pending_reset is not None:
             replies.append((self._pending_reset, self._finish_reset(now)))
             self._pending_reset = None
+        if self._cycle_inputs is not None:
+            self._cycle_inputs(now)
         self._requests.take(self._handle, now, replies)
         if self._shutdown.is_set():
             self._shutdown_step(now)
@@ -571,27 +608,29 @@ class ControlLoop:
         The :class:`StatusSnapshot` is built from it when someone reads it (:meth:`status`):
         most cycles nobody does (the server and the service's watcher read at their own pace)."""
         m = self._measured
-        self._published = _Published(
+        self._published = Published(
             self._machine.state, self._cycle, self.clock.now() if self._opened else 0.0,
             tuple(m.homed), tuple(self._machine.faults), floats3(m.q), floats3(m.qd),
             ZERO3 if out is None else floats3(out.e), ZERO3 if out is None else floats3(out.s), self._u_written,
             self._timing.stats, self._sessions.run_parts(self._activity.progress(now)), self._sessions.last_result(),
             tuple(m.unhomed_why))
+        if self._status_sink is not None:
+            self._status_sink(self._published)
 
     def _initial_status(self) -> None:
         self._status_lock = threading.Lock()    # status() only: the cycle never waits on it
-        self._status_cache: tuple[_Published, StatusSnapshot] | None = None
+        self._status_cache: tuple[Published, StatusSnapshot] | None = None
         self._publish(None, 0.0)
 
 
 #: One cycle's status values, copies that nothing changes after the cycle publishes them: the
 #: fields of StatusSnapshot before the status turns them into its own types (``run`` as
 #: RunInfo's fields, ``unhomed_why`` per joint), without ``driver``.
-_Published = collections.namedtuple(
-    "_Published", "state cycle time_s homed faults q qd e s u loop run last_result unhomed_why")
+Published = collections.namedtuple(
+    "Published", "state cycle time_s homed faults q qd e s u loop run last_result unhomed_why")
 
 
-def _status_of(pub: _Published, driver: str) -> StatusSnapshot:
+def status_of(pub: Published, driver: str) -> StatusSnapshot:
     """The snapshot of one :meth:`ControlLoop._publish` tuple."""
     return StatusSnapshot(
         state=pub.state.name, cycle=pub.cycle, time_s=pub.time_s, homed=pub.homed, faults=pub.faults,

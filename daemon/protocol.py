@@ -7,7 +7,7 @@ One request per line, one reply per request, in order::
 
 ``id`` is any JSON string, integer or null chosen by the client and echoed back.  A line is at
 most :data:`MAX_LINE_BYTES` bytes including its newline.  Pure functions only (no sockets): the
-server (:mod:`daemon.server`) and the client (:mod:`daemon.cli`) share them, and the tests fuzz
+server (:mod:`daemon.server_process.operator_server`) and the client (:mod:`daemon.cli`) share them, and the tests fuzz
 them directly.
 """
 from __future__ import annotations

@@ -159,6 +159,8 @@ FAULTS: dict[str, FaultSpec] = {
     "soft_limit": FaultSpec(1, "a joint passed its soft position limit moving outward", "reset, start, and run inward"),
     "controller_diverged": FaultSpec(1, "the tracking controller diverged", "reset; check the controller settings"),
     "overruns": FaultSpec(1, "too many consecutive cycles missed their deadline", "reduce the load on the machine, then reset"),
+    "server_lost": FaultSpec(1, "the service's server process ended (operator socket, telemetry writer)",
+                             "systemd restarts the service; then reset"),
     "homing_failed": FaultSpec(1, "homing did not find or leave a home switch in time", "check the switch, then reset and home"),
 }
 
@@ -318,5 +320,18 @@ class SafetyMachine:
         return f"state {st.name}: {event.value} is not allowed"
 
 
+def refusal_in(state: State, faults: tuple[FaultRecord, ...], event: Event, homed: tuple[bool, ...]) -> str | None:
+    """Why ``event`` would be refused in ``state`` (a published status), None when it may be
+    taken: the service refuses a request the state cannot accept before any expensive work
+    (the loop decides again when it takes it)."""
+    machine = SafetyMachine(state=state, faults=list(faults))
+    if TRANSITIONS.get((state, event)) is None:
+        return machine.refusal(event, homed)
+    if event is Event.RUN and not all(homed):
+        missing = ", ".join(str(j + 1) for j, h in enumerate(homed) if not h)
+        return f"joint(s) {missing} not homed: run scorbotctl home first"
+    return None
+
+
 __all__ = ["State", "Event", "TRANSITIONS", "POWERED", "LATCHED", "PERSIST_WHILE_BRAKING", "STOP_FAILED", "FAULTS", "FaultSpec", "SafetyConfig",
-           "SafetyMachine", "Transition"]
+           "SafetyMachine", "Transition", "refusal_in"]

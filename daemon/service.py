@@ -1,24 +1,29 @@
 """scorbotd: the service entry point.
 
-Loads the configuration (config/loader.py), opens the driver, runs the control loop in the main
-thread on the real clock, serves the operator socket from its own threads, and talks to systemd
-(READY, WATCHDOG while the loop's cycle counter advances, STATUS, STOPPING).  SIGTERM or SIGINT
-ask the loop for a controlled stop; the process exits when the loop has zeroed the outputs and
-flushed the telemetry.
+Loads the configuration (config/loader.py), builds the control loop, binds the operator socket
+and the stop socket, and forks: the child is the loop process (driver, controllers, safety
+machine, limit chain, telemetry ring: daemon/loop_process/), the parent the server process
+(operator socket, request parsing and trajectory validation, telemetry writer, log, systemd:
+daemon/server_process/).  Between them only bounded channels (docs/architecture.md, "Two
+processes").  SIGTERM or SIGINT ask the loop for a controlled stop; the service exits when the
+loop process has zeroed the outputs and ended and the telemetry is written.  The loop process
+ending unasked is a FAULT: logged, and the service exits 1 (systemd restarts it); the server
+process ending makes the loop process stop (category 1), power off and exit.
 
-Exit codes: 0 clean stop, 1 fatal runtime error (driver, socket, loop), 2 bad configuration or
-usage (a one-line message naming what is wrong, no traceback).
+Exit codes: 0 clean stop, 1 fatal runtime error (driver, socket, loop process), 2 bad
+configuration or usage (a one-line message naming what is wrong, no traceback).
 """
 from __future__ import annotations
 
 import argparse
 import faulthandler
 import json
+import os
 import signal
+import socket
 import sys
 import threading
-import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any
 
 import structlog
@@ -26,9 +31,15 @@ import structlog
 from config.loader import ENV_CONFIG, Override, ServiceConfig, load_service_config, parse_set_option
 from config.schema import ConfigError
 from daemon.sdnotify import Notifier
-from daemon.server import CommandHandler, OperatorServer
+from daemon.server_process.monitor import Monitor
+from daemon.server_process.operator_server import CommandHandler, OperatorServer
 
 EXIT_OK, EXIT_RUNTIME, EXIT_CONFIG = 0, 1, 2
+#: Niceness the server process adds to itself after the fork (the loop process keeps its own):
+#: on a machine without SCHED_FIFO for the loop, the operator side's work (JSON of a 380 kB
+#: request, telemetry files, floods of clients) then takes CPU from the loop only when the loop
+#: does not want it (CFS weights: nice 10 is a tenth of nice 0).
+SERVER_NICE = 10
 log = structlog.get_logger("scorbotd")
 
 
@@ -79,7 +90,14 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 class Service:
-    """One daemon process: build everything from ``cfg``, run until a signal, tear down."""
+    """One daemon: build everything from ``cfg``, fork the loop process, serve until a signal.
+
+    The parent process is the server process (the unit's main pid: sd_notify, the operator
+    socket, the telemetry writer, the log); the child is the loop process
+    (:mod:`daemon.loop_process`).  The loop object is built here, before the fork, so a bad
+    configuration is reported (exit 2) before anything starts, and the child inherits it
+    built; the parent keeps its copy only to build trackers the same way (never cycles it).
+    """
 
     def __init__(self, cfg: ServiceConfig) -> None:
         self.cfg = cfg
@@ -92,78 +110,122 @@ class Service:
 
     def run(self) -> int:
         from daemon.clock import RealClock
+        from daemon.ipc import status_shm, stop_datagram
         from daemon.loop import ControlLoop
+        from daemon.loop_process.endpoint import LoopEndpoint
         from drivers.registry import create_driver
 
         cfg = self.cfg
         run_dir = cfg.run_dir()
+        svc = cfg.service
+        status_map = status_shm.new_mapping()
+        server_end, loop_end = socket.socketpair()
         try:
-            clock = RealClock(cfg.loop.period_s)
+            clock = RealClock(cfg.loop.period_s, spin_s=cfg.loop.spin_wait_s)
             driver = create_driver(cfg.driver, cfg.arm, cfg.driver_options, clock=clock.now)
+            endpoint = LoopEndpoint(loop_end, None, status_shm.StatusWriter(status_map, driver.name))
             loop = ControlLoop(arm=cfg.arm, driver=driver, controllers=cfg.controllers, loop=cfg.loop,
-                               safety=cfg.safety, clock=clock, run_root=run_dir, config_snapshot=cfg.snapshot())
+                               safety=cfg.safety, clock=clock, run_root=run_dir, config_snapshot=cfg.snapshot(),
+                               telemetry=endpoint.telemetry, status_sink=endpoint.status.write,
+                               cycle_inputs=endpoint.cycle_inputs)
+            endpoint.loop = loop
+            endpoint.telemetry.ring = ring_for(loop)
         except (ConfigError, ValueError) as exc:
             print(f"scorbotd: bad configuration: {exc}", file=sys.stderr)
             return EXIT_CONFIG
-        svc = cfg.service
-        handler = CommandHandler(loop, arm=cfg.arm, run_root=run_dir, reply_timeout_s=svc.reply_timeout_s,
-                                 status_period_s=cfg.loop.period_s)
-        server = OperatorServer(cfg.socket_path(), handler, mode=svc.socket_mode_bits, group=svc.socket_group,
+        server = OperatorServer(cfg.socket_path(), lambda request, peer: handler(request, peer),
+                                mode=svc.socket_mode_bits, group=svc.socket_group,
                                 max_clients=svc.max_clients, idle_timeout_s=svc.client_idle_timeout_s)
-        self._install_signals(loop)
+        stop_path = stop_datagram.stop_socket_path(server.path)
         try:                                  # the socket first: a second daemon fails before the driver
             run_dir.mkdir(parents=True, exist_ok=True)
-            server.start()
+            server.bind()
+            endpoint.stop_socket = stop_datagram.bind(stop_path, svc.socket_mode_bits, svc.socket_group)
         except OSError as exc:
             log.error("socket_failed", path=str(server.path), error=str(exc))
             print(f"scorbotd: cannot listen on {server.path}: {exc}", file=sys.stderr)
-            return EXIT_RUNTIME
-        try:
-            loop.open()
-        except (OSError, TimeoutError) as exc:
-            log.error("driver_open_failed", driver=cfg.driver, error=str(exc))
-            print(f"scorbotd: cannot open the {cfg.driver} driver: {exc}", file=sys.stderr)
             server.close()
-            loop.close()
+            return EXIT_RUNTIME
+        pid = os.fork()
+        if pid == 0:                          # the loop process: nothing of the server side runs here
+            server.forget_listener()
+            server_end.close()
+            from daemon.loop_process import main as loop_main
+
+            os._exit(loop_main.run(loop, endpoint))
+        loop_end.close()
+        endpoint.stop_socket.close()
+        # The server process yields the CPU to the loop process: its threads (parsing large
+        # requests, writing telemetry, serving floods) inherit this niceness, the loop keeps 0.
+        try:
+            os.nice(SERVER_NICE)
+        except OSError as exc:
+            log.warning("server_nice_not_set", nice=SERVER_NICE, error=str(exc))
+        from daemon.server_process.loop_proxy import LoopProxy
+        from daemon.server_process.telemetry_drain import TelemetryDrain
+        from daemon.telemetry import TelemetryWriter
+
+        writer = TelemetryWriter(run_dir, cfg.loop.telemetry_chunk_cycles, cfg.loop.telemetry_buffer_cycles)
+        drain = TelemetryDrain(endpoint.telemetry.ring, writer, loop.sessions.header)
+        proxy = LoopProxy(server_end, status_shm.StatusReader(status_map), drain, loop, pid, svc.reply_timeout_s)
+        handler = CommandHandler(proxy, arm=cfg.arm, run_root=run_dir, reply_timeout_s=svc.reply_timeout_s,
+                                 status_period_s=cfg.loop.period_s)
+        self._install_signals(proxy)
+        why = proxy.wait_hello()
+        if why is not None:
+            log.error("driver_open_failed", driver=cfg.driver, error=why)
+            print(f"scorbotd: cannot open the {cfg.driver} driver: {why}", file=sys.stderr)
+            server.close()
+            stop_path.unlink(missing_ok=True)
+            os.waitpid(pid, 0)
             return EXIT_RUNTIME
         log.info("driver_open", driver=cfg.driver, period_s=cfg.loop.period_s, run_dir=str(run_dir),
-                 config=cfg.sources.get("entry"))
+                 config=cfg.sources.get("entry"), loop_pid=pid)
         from controller import jit
         if jit.CACHE_DIR is None:
             # Not an error: every start compiles the kernels in memory (a few seconds before READY).
             log.warning("kernel_cache_unwritable", detail="no writable NUMBA_CACHE_DIR or controller/__pycache__")
         else:
             log.info("kernel_cache", path=str(jit.CACHE_DIR))
-        return self._serve(loop, server)
-
-    def _serve(self, loop: Any, server: OperatorServer) -> int:
-        monitor = Monitor(loop, self.notifier, server, summary_interval_s=self.cfg.service.status_summary_interval_s,
-                          on_poll=self._announce_stop)
-        monitor.start()       # before loop.run() applies the real-time settings: threads inherit them
-        code = EXIT_OK
         try:
-            loop.run()
-            if not self._stop_requested.is_set():
-                log.error("loop_ended_unexpectedly", cycle=loop.cycle_count)
-                code = EXIT_RUNTIME
-        except Exception as exc:  # noqa: BLE001 - the daemon's last line: log it, stop cleanly, exit 1
-            log.exception("loop_failed", error=f"{type(exc).__name__}: {exc}")
-            code = EXIT_RUNTIME
+            return self._serve(proxy, server, drain)
         finally:
-            loop.close()          # outputs off first: closing the server and the monitor takes time
-            self._announce_stop()     # if the monitor has not polled since the signal
-            server.close()
-            monitor.stop()
-            self.notifier.close()
-        final = loop.status()
-        log.info("stopped", exit_code=code, cycles=loop.cycle_count, state=final.state, u=list(final.u))
+            stop_path.unlink(missing_ok=True)
+
+    def _serve(self, proxy: Any, server: OperatorServer, drain: Any) -> int:
+        monitor = Monitor(proxy, self.notifier, server, summary_interval_s=self.cfg.service.status_summary_interval_s,
+                          on_poll=self._announce_stop)
+        drain.start()
+        proxy.start()
+        server.serve()
+        monitor.start()
+        while not proxy.ended.wait(0.2):
+            pass                              # signals are handled in this thread between the waits
+        _pid, status = os.waitpid(proxy.pid, 0)
+        code = EXIT_OK
+        exit_code = os.waitstatus_to_exitcode(status)
+        if not (self._stop_requested.is_set() and exit_code == 0):
+            why = (f"killed by signal {signal.Signals(-exit_code).name}" if exit_code < 0
+                   else f"exit code {exit_code}")
+            proxy.mark_died(f"the loop process ended unexpectedly ({why})")
+            log.error("loop_process_died", pid=proxy.pid, why=why, state="FAULT",
+                      detail="the device's own watchdog zeroes the outputs; systemd restarts the service")
+            self.notifier.status(f"FAULT: the loop process ended ({why})")
+            code = EXIT_RUNTIME
+        self._announce_stop()
+        server.close()
+        drain.stop()
+        monitor.stop()
+        self.notifier.close()
+        final = proxy.status()
+        log.info("stopped", exit_code=code, cycles=final.cycle, state=final.state, u=list(final.u))
         return code
 
     def _install_signals(self, loop: Any) -> None:
         def on_signal(signum: int, _frame: Any) -> None:
-            # Runs in the loop thread between two bytecodes: flags only.  No logging or socket
-            # I/O here (a log handler's lock may be held by the code it interrupted); the
-            # monitor thread announces the stop (:meth:`_announce_stop`).
+            # Runs in the main thread between two bytecodes: flags and a signal to the loop
+            # process only.  No logging or socket I/O here (a log handler's lock may be held by
+            # the code it interrupted); the monitor thread announces the stop (:meth:`_announce_stop`).
             self._signals += 1
             if not self._stop_requested.is_set():
                 self._stop_signal = signal.Signals(signum).name
@@ -186,80 +248,18 @@ class Service:
         log.info("shutdown_requested", signal=self._stop_signal, signals=self._signals)
 
 
-class Monitor:
-    """A thread that watches the loop from outside: systemd readiness and watchdog, state-change
-    and fault log lines, and a periodic loop-statistics summary.  Never a line per cycle."""
+def ring_for(loop: Any) -> Any:
+    """The telemetry ring for ``loop``: as many chunk slots as its telemetry buffer holds (plus
+    one being filled), each wide enough for the widest controller it may run."""
+    from daemon.ipc.telemetry_ring import TelemetryRing
+    from daemon.protocol import CONTROLLERS
 
-    def __init__(self, loop: Any, notifier: Notifier, server: OperatorServer | None = None, *,
-                 summary_interval_s: float = 60.0, poll_s: float = 0.1,
-                 on_poll: Callable[[], None] | None = None) -> None:
-        self.loop, self.notifier, self.server = loop, notifier, server
-        self.on_poll = on_poll
-        self.summary_interval_s, self.poll_s = summary_interval_s, poll_s
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.ready_sent = False
-        self.watchdog_pings = 0
-
-    def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, name="scorbotd-monitor", daemon=True)
-        self._thread.start()
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-
-    def _run(self) -> None:
-        last_state, seen_faults = None, set()
-        last_cycle, last_ping, last_summary, last_missed = -1, 0.0, time.monotonic(), 0
-        wd_interval = self.notifier.watchdog_s
-        while not self._stop.wait(self.poll_s):
-            if self.on_poll is not None:
-                self.on_poll()
-            cycle, snap, now = self.loop.cycle_count, self.loop.status(), time.monotonic()
-            if cycle > 0 and not self.ready_sent:
-                self.ready_sent = True
-                self.notifier.ready(f"state {snap.state}")
-                log.info("ready", state=snap.state, cycle=cycle)
-                for warning in getattr(self.loop, "realtime_warnings", []):   # set by run() before cycle 1
-                    log.warning("realtime_not_granted", detail=warning)
-            if snap.state != last_state:
-                log.info("state_change", old=last_state, new=snap.state, cycle=snap.cycle)
-                self.notifier.status(_status_line(snap))
-                last_state = snap.state
-            for fault in snap.faults:
-                key = (fault.kind, fault.cycle)
-                if key not in seen_faults:
-                    seen_faults.add(key)
-                    log.warning("fault", **fault.to_dict(), state=snap.state, q=snap.q, u=snap.u)
-            # The watchdog is kept only while the loop turns: a stuck loop lets systemd kill us.
-            if wd_interval and cycle > last_cycle and now - last_ping >= wd_interval:
-                self.notifier.watchdog()
-                self.watchdog_pings += 1
-                last_cycle, last_ping = cycle, now
-            if now - last_summary >= self.summary_interval_s:
-                last_summary = now
-                last_missed = self._summary(snap, cycle, last_missed)
-
-    def _summary(self, snap: Any, cycle: int, last_missed: int) -> int:
-        stats = snap.loop.to_dict()
-        clients = self.server.client_count if self.server else 0
-        log.info("loop_stats", cycle=cycle, state=snap.state, clients=clients, **stats)
-        missed = stats.get("missed_deadlines", 0)
-        if missed > last_missed:
-            log.warning("deadlines_missed", since_last_summary=missed - last_missed, total=missed)
-        self.notifier.status(_status_line(snap))
-        return missed
-
-
-def _status_line(snap: Any) -> str:
-    text = f"state {snap.state}, cycle {snap.cycle}"
-    if snap.run is not None:
-        text += f", {snap.run.trajectory} with {snap.run.controller} {100 * snap.run.progress:.0f}%"
-    if snap.faults:
-        text += f", fault {snap.faults[-1].describe()}"
-    return text
+    laws = [loop.new_tracker(name) for name in CONTROLLERS] + [loop.activity.holder]
+    k_max = max(c.n_networks for c in laws)
+    m_max = max(len(c.weight_trace()) for c in laws)
+    cfg = loop.config
+    slots = max(2, -(-cfg.telemetry_buffer_cycles // cfg.telemetry_chunk_cycles)) + 1
+    return TelemetryRing(slots, cfg.telemetry_chunk_cycles, k_max, m_max)
 
 
 if __name__ == "__main__":

@@ -50,6 +50,11 @@ class Sessions:
         self._last_result_session: Session | None = None
         self.last_session: Session | None = None
 
+    @property
+    def header(self) -> dict[str, Any]:
+        """What every run's header.json holds beside the writer's own fields."""
+        return self._header
+
     def begin(self, trajectory: str, controller: str, ctrl: TrackingController) -> Session:
         """A new session for a request (caller's thread: creates the run directory).
 

@@ -128,13 +128,19 @@ def test_bad_usage_exits_2(daemon: Daemon, tmp_path: Path) -> None:
     assert code == 2 and "missing.yaml" in err
     broken = tmp_path / "broken.yaml"
     broken.write_text("name: b\npoints: {A: [0, 0.4, -0.9]}\nstart: A\ncycle: [{hold_s: -1}]\n")
-    code, _, err = ctl(daemon, "run", str(broken))
-    assert code == 2 and "hold_s" in err
+    code, _, err = ctl(daemon, "run", str(broken))        # refused for the state before it is read
+    assert code == 1 and "state DISABLED" in err and "hold_s" not in err
+    assert ctl(daemon, "start")[0] == 0
+    try:
+        code, _, err = ctl(daemon, "run", str(broken))    # a state that takes a run: now it is checked
+        assert code == 2 and "hold_s" in err
+    finally:
+        assert ctl(daemon, "stop")[0] == 0
 
 
 def test_start_run_wait_runs_report_stop(daemon: Daemon, short_file: Path, tmp_path: Path) -> None:
-    code, out, _ = ctl(daemon, "start")
-    assert code == 0 and "ENABLED" in out
+    code, out, err = ctl(daemon, "start")
+    assert code == 0 and "ENABLED" in out, err
     code, out, err = ctl(daemon, "run", str(short_file), "--controller", "pd", "--wait")
     assert code == 0, err
     assert "run short with pd: finished" in out and "Table 1" in out and "s_rmse" in out

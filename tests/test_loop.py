@@ -252,41 +252,6 @@ def test_a_second_reset_in_the_same_cycle_is_refused_not_lost(rig):
     assert second.result().code == "refused" and "already in progress" in second.result().message
 
 
-class _RecordingLoop:
-    """Stands in for the loop in daemon.service: run() fails like a bug in the loop thread."""
-
-    cycle_count = 0
-    realtime_warnings: list = []
-
-    def __init__(self, calls: list[str]) -> None:
-        self.calls = calls
-
-    def run(self) -> None:
-        raise RuntimeError("bug")
-
-    def close(self) -> None:
-        self.calls.append("loop.close")
-
-    def status(self):
-        from daemon.operator import StatusSnapshot
-
-        return StatusSnapshot(state="FAULT", cycle=0, time_s=0.0, homed=(False,) * 3, faults=(), q=(0.0,) * 3,
-                              qd=(0.0,) * 3, e=(0.0,) * 3, s=(0.0,) * 3, u=(0.0,) * 3, loop=None, run=None,
-                              last_result=None, driver="fake")
-
-
-def test_the_service_zeroes_the_outputs_before_closing_the_server_when_the_loop_fails():
-    from types import SimpleNamespace
-
-    from daemon.service import EXIT_RUNTIME, Service
-
-    calls: list[str] = []
-    server = SimpleNamespace(close=lambda: calls.append("server.close"), client_count=0)
-    svc = Service(SimpleNamespace(service=SimpleNamespace(status_summary_interval_s=60.0)))
-    assert svc._serve(_RecordingLoop(calls), server) == EXIT_RUNTIME
-    assert calls == ["loop.close", "server.close"]
-
-
 def _delayed_rig() -> DaemonRig:
     return DaemonRig(loop=LoopConfig(gc_freeze=False, controller_delay_cycles=1), report_velocity=False)
 

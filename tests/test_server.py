@@ -16,12 +16,16 @@ from hypothesis import strategies as st
 from controller.arm import ArmConfig
 from daemon import protocol
 from daemon.operator import OperatorReply, OperatorRequest
-from daemon.server import CommandHandler, OperatorServer
+from daemon.server_process.operator_server import CommandHandler, OperatorServer
 
 
 @dataclass
 class FakeSnapshot:
     cycle: int
+    state: str = "ENABLED"            # the state the handler checks a run against first
+    faults: tuple = ()
+    homed: tuple = (True, True, True)
+    unhomed_why: tuple = ()
 
     def to_dict(self) -> dict:
         return {"state": "DISABLED", "cycle": self.cycle, "q": [0.0, float("nan"), 0.0]}
@@ -36,6 +40,7 @@ class FakeLoop:
     polls: int = 0
     futures: list[concurrent.futures.Future] = field(default_factory=list)
     late_s: float | None = None        # take the request at once but answer after this long
+    state: str = "ENABLED"             # the published state
 
     def submit(self, request: OperatorRequest) -> concurrent.futures.Future[OperatorReply]:
         self.requests.append(request)
@@ -53,7 +58,7 @@ class FakeLoop:
 
     def status(self) -> FakeSnapshot:
         self.polls += 1
-        return FakeSnapshot(self.polls)
+        return FakeSnapshot(self.polls, self.state)
 
 
 @pytest.fixture
@@ -122,6 +127,21 @@ def test_run_validates_the_trajectory_before_submitting(served) -> None:
     assert [(r.kind, r.controller, r.trajectory.name) for r in loop.requests] == [("run", "pd", "paper")]
 
 
+@pytest.mark.parametrize("state, says", [("RUNNING", "busy"), ("DISABLED", "scorbotctl start"),
+                                         ("FAULT", "scorbotctl reset")])
+def test_a_run_the_state_cannot_take_is_refused_before_the_trajectory_is_read(served, state: str, says: str) -> None:
+    server, loop = served
+    loop.state = state
+    beyond = {"name": "far", "points": {"A": [0.0, 0.4, -0.9], "B": [3.0, 0.4, -0.9]},
+              "start": "A", "cycle": [{"move_to": "B", "duration_s": 10.0}]}
+    with connect(server) as s:
+        reply = ask(s, protocol.encode_request("run", {"trajectory": beyond}))
+        misspelt = ask(s, protocol.encode_request("run", {"trajectory": {"name": "x", "pionts": {}}}))
+    assert reply["code"] == "refused" and says in reply["message"] and "joint 1" not in reply["message"]
+    assert misspelt["code"] == "refused" and "pionts" not in misspelt["message"]    # not even parsed
+    assert reply["data"]["state"] == state and loop.requests == []
+
+
 @pytest.mark.parametrize("kind", ["/dev/zero", "fifo", "file"])
 def test_run_never_opens_a_path_a_client_names(served, tmp_path: Path, kind: str) -> None:
     server, loop = served
@@ -185,7 +205,7 @@ def test_pipelined_requests_are_answered_in_order(served) -> None:
 
 def test_a_full_server_still_serves_stop_estop_status_on_its_reserved_slot(served, monkeypatch) -> None:
     server, loop = served
-    monkeypatch.setattr("daemon.server.RESERVED_WAIT_S", 0.3)      # a silent client is not waited for long
+    monkeypatch.setattr("daemon.server_process.operator_server.RESERVED_WAIT_S", 0.3)      # a silent client is not waited for long
     held = [connect(server) for _ in range(4)]                       # every ordinary slot, idle
     try:
         for s in held:

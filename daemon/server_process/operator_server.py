@@ -12,7 +12,6 @@ every command that changes the arm's state is logged.
 from __future__ import annotations
 
 import concurrent.futures
-import grp
 import os
 import selectors
 import socket
@@ -31,8 +30,10 @@ from config.schema import ConfigError
 from controller.arm import ArmConfig
 from controller.trajectory import TrajectoryLimitError
 from daemon import protocol
+from daemon.ipc.socket_files import set_socket_group
 from daemon.operator import OperatorReply, OperatorRequest
 from daemon.protocol import Reply, Request
+from daemon.safety import Event, State, refusal_in
 
 log = structlog.get_logger("scorbotd.server")
 
@@ -117,6 +118,10 @@ class CommandHandler:
     def _run(self, request: Request, peer: Peer) -> Reply:
         from config.loader import load_trajectory, shipped_trajectory_path, trajectory_from_mapping
 
+        refusal = self._refusal_now(Event.RUN)
+        if refusal is not None:        # before any parsing or validation: the state cannot take it
+            log.info("command_refused", cmd=request.cmd, peer_uid=peer.uid, code=protocol.REFUSED, reason=refusal)
+            return Reply.error(protocol.REFUSED, refusal, request.id, {"state": self.loop.status().state})
         spec_ = request.args["trajectory"]
         try:
             if isinstance(spec_, str):      # a name only: the daemon never opens a file a client names
@@ -131,6 +136,18 @@ class CommandHandler:
         controller = request.args.get("controller") or "dhp"
         op = OperatorRequest("run", trajectory=traj, controller=controller, peer_uid=peer.uid, source="socket")
         return self._submit(op, request, peer)
+
+    def _refusal_now(self, event: Event) -> str | None:
+        """Why the published state refuses ``event`` (None: it may; the loop decides again)."""
+        snap = self.loop.status()
+        try:
+            state = State[snap.state]
+        except KeyError:
+            return None
+        refusal = refusal_in(state, tuple(snap.faults), event, tuple(snap.homed))
+        if refusal is not None and event is Event.RUN and state is State.ENABLED:
+            refusal += "".join(f" ({w})" for w in snap.unhomed_why)     # as the loop says it
+        return refusal
 
     def _submit(self, op: OperatorRequest, request: Request, peer: Peer) -> Reply:
         event = "motion_command" if request.cmd in protocol.MOTION_COMMANDS else "operator_command"
@@ -220,18 +237,27 @@ class OperatorServer:
     # ---- lifecycle
 
     def start(self) -> None:
+        """:meth:`bind`, then :meth:`serve`."""
+        self.bind()
+        self.serve()
+
+    def bind(self) -> None:
+        """Create and bind the listening socket (no thread yet: the service forks after this)."""
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._remove_stale()
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         try:
             sock.bind(str(self.path))
             os.chmod(self.path, self.mode)
-            self._set_group()
+            set_socket_group(self.path, self.group)
             sock.listen(64)
         except OSError:
             sock.close()
             raise
         self._listener = sock
+
+    def serve(self) -> None:
+        """Start accepting clients (after :meth:`bind`)."""
         self._thread = threading.Thread(target=self._accept_loop, name="scorbotd-socket", daemon=True)
         self._thread.start()
         log.info("socket_listening", path=str(self.path), mode=oct(self.mode), group=self.group)
@@ -252,6 +278,12 @@ class OperatorServer:
             clients = [*self._clients, *([self._reserved] if self._reserved is not None else [])]
         for c in clients:
             _shutdown(c)
+
+    def forget_listener(self) -> None:
+        """Close the listening socket without removing its path (the forked loop process's copy)."""
+        if self._listener is not None:
+            self._listener.close()
+            self._listener = None
 
     def __enter__(self) -> "OperatorServer":
         self.start()
@@ -282,21 +314,6 @@ class OperatorServer:
         finally:
             probe.close()
         raise OSError(f"another daemon is listening on {self.path}; stop it first or choose another --socket")
-
-    def _set_group(self) -> None:
-        if not self.group:
-            return
-        try:
-            gid = grp.getgrnam(self.group).gr_gid
-        except KeyError:
-            log.warning("socket_group_missing", group=self.group, path=str(self.path),
-                        hint="create the group (see docs/operations.md) or set service.socket_group")
-            return
-        try:
-            os.chown(self.path, -1, gid)
-        except PermissionError:
-            log.warning("socket_group_not_set", group=self.group, path=str(self.path),
-                        hint="the daemon's user must be a member of the group")
 
     # ---- accepting
 
