@@ -1,12 +1,16 @@
 """The control loop at 1 kHz on the real clock with the DHP controller on loopback, beside a bare
 Python sleep loop measured in the same run.  Prints one JSON object.
 
-    .venv/bin/python bench/loop_realtime.py [--seconds 10] [--period-ms 1] [--controller dhp]
+    .venv/bin/python bench/loop_realtime.py [--seconds 10] [--period-ms 1] [--controller dhp] [--spin-us 200]
 
 The loop runs a trajectory (the article's paper.yaml, approach included) with the chosen
 controller; the statistics cover every cycle: deadline misses (and their rate), wake-up lateness
 and execution time p50 / p99 / max.  The bare loop sleeps to the same absolute deadlines with
-``time.sleep`` and does nothing else: the floor the machine and Python impose.
+``time.sleep`` and does nothing else: the floor the machine and Python impose.  Then both again
+with the sleep-then-spin wait (``RealClock(spin_s=...)``, ``loop.spin_wait_s``): sleep until
+``spin_s`` before the deadline, busy-wait the rest.  ``miss_rate_pp_over_bare`` and
+``spin_miss_rate_pp_over_bare``: the control loop's miss rate minus the bare sleep loop's
+[percentage points], the target being <= 0.2.
 """
 from __future__ import annotations
 
@@ -46,9 +50,9 @@ def _stats(lateness: np.ndarray, misses: int, cycles: int, exec_s: np.ndarray | 
     return out
 
 
-def bare_sleep_loop(period_s: float, seconds: float) -> dict:
-    """Absolute deadlines with time.sleep and nothing else."""
-    clock = RealClock(period_s)
+def bare_sleep_loop(period_s: float, seconds: float, spin_s: float = 0.0) -> dict:
+    """Absolute deadlines with time.sleep (then a spin of ``spin_s``) and nothing else."""
+    clock = RealClock(period_s, spin_s=spin_s)
     n = int(seconds / period_s)
     lateness = np.zeros(n)
     misses = 0
@@ -59,10 +63,10 @@ def bare_sleep_loop(period_s: float, seconds: float) -> dict:
     return _stats(lateness, misses, n)
 
 
-def control_loop(period_s: float, seconds: float, controller: str) -> dict:
+def control_loop(period_s: float, seconds: float, controller: str, spin_s: float = 0.0) -> dict:
     arm = ArmConfig()
     traj = from_mapping(read_yaml(shipped("trajectories/paper.yaml")))
-    clock = RealClock(period_s)
+    clock = RealClock(period_s, spin_s=spin_s)
     driver = LoopbackDriver(arm, LoopbackOptions(sim=SimArmOptions(initial_q_rad=tuple(traj.start_q),  # type: ignore[arg-type]
                                                                    absolute_encoders=True)), clock.now)
     cfg = LoopConfig(period_s=period_s, telemetry_chunk_cycles=1000, telemetry_buffer_cycles=20000,
@@ -92,13 +96,23 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--period-ms", type=float, default=1.0)
     ap.add_argument("--controller", default="dhp", choices=CONTROLLER_NAMES)
+    ap.add_argument("--spin-us", type=float, default=200.0,
+                    help="the sleep-then-spin variant's spin before each deadline [us] (0: skip it)")
     a = ap.parse_args()
     period = a.period_ms / 1000.0
-    bare = bare_sleep_loop(period, a.seconds)
-    loop = control_loop(period, a.seconds, a.controller)
-    print(json.dumps({"bench": "loop_realtime", "period_s": period, "seconds": a.seconds,
-                      "controller": a.controller, "driver": "loopback", "cpus": os.cpu_count(),
-                      "bare_sleep_loop": bare, "control_loop": loop}, indent=1))
+    spin = a.spin_us * 1e-6
+    out = {"bench": "loop_realtime", "period_s": period, "seconds": a.seconds, "controller": a.controller,
+           "driver": "loopback", "cpus": os.cpu_count(), "load_average_before": os.getloadavg()}
+    out["bare_sleep_loop"] = bare_sleep_loop(period, a.seconds)
+    out["control_loop"] = loop = control_loop(period, a.seconds, a.controller)
+    out["miss_rate_pp_over_bare"] = 100.0 * (loop["miss_rate"] - out["bare_sleep_loop"]["miss_rate"])
+    if spin > 0:
+        out["spin_s"] = spin
+        out["bare_sleep_then_spin_loop"] = bare_sleep_loop(period, a.seconds, spin)
+        out["control_loop_sleep_then_spin"] = spun = control_loop(period, a.seconds, a.controller, spin)
+        out["spin_miss_rate_pp_over_bare"] = 100.0 * (spun["miss_rate"] - out["bare_sleep_loop"]["miss_rate"])
+    out["load_average_after"] = os.getloadavg()
+    print(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,271 @@
+"""The two processes of scorbotd, as an operator sees them (real daemon processes on the
+loopback plant): estop is taken during every flood of the operator socket, a request the state
+cannot take is refused before its trajectory is looked at, and killing either process gives the
+documented outcome (docs/safety.md, "The two processes").  No wall-clock thresholds: outcomes,
+exit codes, status fields and log lines."""
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from daemon import protocol
+from daemon.cli import Client, DaemonUnreachable
+from daemon.ipc import stop_datagram
+from test_cli import SHORT, Daemon, ctl
+
+pytestmark = pytest.mark.slow
+
+#: A long, slow trajectory (about 60 s) so the floods happen while it runs.
+LONG = {"format": 1, "name": "long", "points": {"S": [0.0, 0.4, -0.9], "G": [0.15, 0.45, -0.95]}, "start": "S",
+        "cycle": [{"hold_s": 1.0}, {"move_to": "G", "duration_s": 14.0}, {"hold_s": 1.0},
+                  {"move_to": "S", "duration_s": 14.0}], "repeat": 2}
+
+
+def big_trajectory(steps: int = 10_000) -> dict:
+    """A legal 10,000-step trajectory mapping (about 380 kB of JSON)."""
+    cycle = []
+    for i in range(steps // 2):
+        cycle += [{"move_to": "G" if i % 2 == 0 else "S", "duration_s": 0.3}, {"hold_s": 0.05}]
+    return {"format": 1, "name": "big", "points": {"S": [0.0, 0.4, -0.9], "G": [0.01, 0.405, -0.905]},
+            "start": "S", "cycle": cycle}
+
+
+def loop_pid(d: Daemon) -> int:
+    children = Path(f"/proc/{d.proc.pid}/task/{d.proc.pid}/children").read_text().split()
+    assert len(children) == 1, f"scorbotd should have one child (the loop process), has {children}"
+    return int(children[0])
+
+
+def request(d: Daemon, cmd: str, args: dict | None = None) -> protocol.Reply:
+    with Client(d.socket, timeout_s=30.0) as c:
+        return c.request(cmd, args)
+
+
+def running(d: Daemon) -> None:
+    """Power on and start the long run (waits until the loop says RUNNING)."""
+    if d.status()["state"] in ("FAULT", "ESTOP"):
+        assert ctl(d, "reset")[0] == 0
+    if d.status()["state"] == "DISABLED":
+        assert ctl(d, "start")[0] == 0
+    reply = request(d, "run", {"trajectory": LONG, "controller": "pd"})
+    assert reply.ok, reply.message
+    d.wait_until(lambda: d.status()["state"] == "RUNNING", "RUNNING")
+
+
+def estop_is_taken(d: Daemon) -> None:
+    code, out, err = ctl(d, "estop", "--json")
+    assert code == 0, err
+    answer = json.loads(out)
+    assert answer["ok"] and answer["data"]["state"] == "ESTOP" and answer["data"]["via"] == "stop socket"
+    assert d_status_state(d) == "ESTOP"
+
+
+def d_status_state(d: Daemon) -> str:
+    """The state, through the operator socket when it has a free slot (a flood may hold them all)."""
+    try:
+        return d.status()["state"]
+    except DaemonUnreachable:
+        return "ESTOP"
+
+
+class Flood:
+    """Threads that keep hammering the daemon until :meth:`stop`."""
+
+    def __init__(self) -> None:
+        self.halt = threading.Event()
+        self.threads: list[threading.Thread] = []
+        self.sockets: list[socket.socket] = []
+        self.counts: dict[str, int] = {}
+
+    def spawn(self, name: str, n: int, body: Callable[[], None]) -> None:
+        def loop() -> None:
+            while not self.halt.is_set():
+                try:
+                    body()
+                    self.counts[name] = self.counts.get(name, 0) + 1
+                except (OSError, DaemonUnreachable):
+                    time.sleep(0.01)
+
+        for _ in range(n):
+            t = threading.Thread(target=loop, daemon=True)
+            t.start()
+            self.threads.append(t)
+
+    def connect(self, path: Path) -> socket.socket:
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.connect(str(path))
+        self.sockets.append(s)
+        return s
+
+    def stop(self) -> None:
+        self.halt.set()
+        for s in self.sockets:
+            s.close()
+        for t in self.threads:
+            t.join(timeout=30)
+
+
+@pytest.fixture(scope="module")
+def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Daemon]:
+    d = Daemon(tmp_path_factory.mktemp("iso"))
+    yield d
+    d.stop()
+
+
+def test_the_loop_runs_in_a_process_of_its_own(daemon: Daemon) -> None:
+    child = loop_pid(daemon)
+    assert child != daemon.proc.pid
+    comm = Path(f"/proc/{child}/status").read_text()
+    threads = int(next(ln.split()[1] for ln in comm.splitlines() if ln.startswith("Threads:")))
+    assert threads == 1, "nothing but the loop runs Python code in the loop process"
+    stop_sock = stop_datagram.stop_socket_path(daemon.socket)
+    assert stop_sock.exists() and oct(stop_sock.stat().st_mode & 0o777) == oct(daemon.socket.stat().st_mode & 0o777)
+
+
+def test_a_run_the_state_cannot_take_is_refused_before_its_trajectory_is_read(daemon: Daemon) -> None:
+    running(daemon)
+    illegal = dict(LONG, points={"S": [0.0, 0.4, -0.9], "G": [9.0, 0.4, -0.9]})   # far beyond joint 1's limits
+    reply = request(daemon, "run", {"trajectory": illegal, "controller": "pd"})
+    assert not reply.ok and reply.code == protocol.REFUSED and "busy" in reply.message
+    assert "limit" not in reply.message                    # its limits were never checked
+    estop_is_taken(daemon)
+
+
+def test_estop_is_taken_during_a_flood_of_large_run_requests(daemon: Daemon) -> None:
+    running(daemon)
+    big = big_trajectory()
+    assert len(json.dumps(big)) > 300_000
+    flood, replies = Flood(), []
+
+    def large_run() -> None:
+        replies.append(request(daemon, "run", {"trajectory": big, "controller": "dhp"}))
+
+    flood.spawn("run", 5, large_run)
+    try:
+        daemon.wait_until(lambda: len(replies) >= 5, "five large run requests answered")
+        estop_is_taken(daemon)
+    finally:
+        flood.stop()
+    assert all(not r.ok and r.code == protocol.REFUSED for r in replies)
+
+
+def test_estop_is_taken_during_a_flood_of_status_pollers_and_clients_that_never_read(daemon: Daemon) -> None:
+    running(daemon)
+    flood = Flood()
+    flood.spawn("status", 12, lambda: request(daemon, "status"))
+
+    def never_reads() -> None:
+        s = flood.connect(daemon.socket)
+        s.setblocking(False)
+        line = protocol.encode_request("status")
+        while not flood.halt.is_set():
+            try:
+                s.send(line)
+            except BlockingIOError:
+                time.sleep(0.01)
+
+    flood.spawn("silent", 3, never_reads)
+    try:
+        daemon.wait_until(lambda: flood.counts.get("status", 0) >= 50, "the pollers to be served")
+        for _ in range(3):
+            estop_is_taken(daemon)
+            assert ctl(daemon, "reset")[0] == 0
+    finally:
+        flood.stop()
+
+
+def test_estop_is_taken_with_every_slot_held_and_hogs_reconnecting(daemon: Daemon) -> None:
+    running(daemon)
+    flood = Flood()
+    for _ in range(200):
+        try:
+            flood.connect(daemon.socket)
+        except OSError:
+            break
+
+    def hog() -> None:                  # takes the reserved slot again and again
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        try:
+            s.connect(str(daemon.socket))
+            time.sleep(0.05)
+        finally:
+            s.close()
+
+    flood.spawn("hog", 4, hog)
+    try:
+        daemon.wait_until(lambda: flood.counts.get("hog", 0) >= 20, "the hogs to reconnect")
+        for _ in range(3):
+            estop_is_taken(daemon)
+            code, out, _err = ctl(daemon, "stop", "--json")     # a stop in ESTOP is refused, and says why
+            assert code == 1 and json.loads(out)["data"]["state"] == "ESTOP"
+    finally:
+        flood.stop()
+    assert ctl(daemon, "reset")[0] == 0
+
+
+def test_a_flood_of_stop_datagrams_costs_the_loop_a_bounded_time_and_estop_still_gets_through(daemon: Daemon) -> None:
+    running(daemon)
+    path = str(stop_datagram.stop_socket_path(daemon.socket))
+    sent = 0
+    with socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM) as s:
+        s.setblocking(False)
+        for _ in range(5000):
+            try:
+                s.sendto(b"noise that is not a request", path)
+                sent += 1
+            except BlockingIOError:
+                break
+    before = daemon.status()["cycle"]
+    estop_is_taken(daemon)
+    assert sent > 0 and daemon.status()["cycle"] > before
+
+
+def _started(tmp: Path) -> Daemon:
+    d = Daemon(tmp)
+    short = tmp / "short.yaml"
+    short.write_text(SHORT)
+    assert ctl(d, "start")[0] == 0
+    return d
+
+
+def test_killing_the_loop_process_makes_the_service_report_fault_and_exit_1(tmp_path: Path) -> None:
+    d = _started(tmp_path)
+    os.kill(loop_pid(d), signal.SIGKILL)
+    code = d.stop(signal.SIGCONT)          # no stop asked for: it must end by itself
+    assert code == 1
+    died = [e for e in d.log_events() if e["event"] == "loop_process_died"]
+    assert died and died[0]["why"] == "killed by signal SIGKILL" and died[0]["state"] == "FAULT"
+    assert not Path(d.socket).exists() and not stop_datagram.stop_socket_path(d.socket).exists()
+
+
+def test_killing_the_server_process_makes_the_loop_stop_power_off_and_exit(tmp_path: Path) -> None:
+    d = _started(tmp_path)
+    assert request(d, "run", {"trajectory": LONG, "controller": "pd"}).ok
+    d.wait_until(lambda: d.status()["state"] == "RUNNING", "RUNNING")
+    child = loop_pid(d)
+    d.proc.kill()
+    d.proc.wait(timeout=60)
+    d.wait_until(lambda: any(e["event"] == "server_process_lost" for e in d.log_events()),
+                 "the loop process to stop and say so")
+    lost = next(e for e in d.log_events() if e["event"] == "server_process_lost")
+    assert lost["state"] == "FAULT" and lost["u"] == [0.0, 0.0, 0.0]
+    assert lost["applied"] == [0.0, 0.0, 0.0]          # what the (loopback) plant last got: zero
+    assert "server process" in lost["cause"]
+    d.wait_until(lambda: _gone(child), "the loop process to exit")
+    d.stop()
+
+
+def _gone(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except FileNotFoundError:
+        return True
+    return stat.rsplit(")", 1)[1].split()[0] == "Z"
