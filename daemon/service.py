@@ -150,9 +150,13 @@ class Service:
         if pid == 0:                          # the loop process: nothing of the server side runs here
             server.forget_listener()
             server_end.close()
-            from daemon.loop_process import main as loop_main
+            code = EXIT_RUNTIME
+            try:
+                from daemon.loop_process import main as loop_main
 
-            os._exit(loop_main.run(loop, endpoint))
+                code = loop_main.run(loop, endpoint)
+            finally:                          # never back into the server's code below
+                os._exit(code)
         loop_end.close()
         endpoint.stop_socket.close()
         # The server process yields the CPU to the loop process: its threads (parsing large

@@ -147,7 +147,9 @@ def test_frames_arrive_whole_through_a_small_budget_per_read() -> None:
     a, b = socket.socketpair()
     b.setblocking(False)
     big = bytes(range(256)) * 2000
-    a.sendall(frames.encode(frames.EVENT, b"one") + frames.encode_request(b"head", big) + frames.encode(frames.SHUTDOWN, b""))
+    data = frames.encode(frames.EVENT, b"one") + frames.encode_request(b"head", big) + frames.encode(frames.SHUTDOWN, b"")
+    sender = threading.Thread(target=a.sendall, args=(data,))      # more than the socket buffers
+    sender.start()
     reader = frames.FrameReader(b)
     got: list = []
     reads = 0
@@ -157,6 +159,7 @@ def test_frames_arrive_whole_through_a_small_budget_per_read() -> None:
     assert got[0] == (frames.EVENT, b"one") and got[2] == (frames.SHUTDOWN, b"")
     assert got[1][0] == frames.REQUEST and frames.split_request(got[1][1]) == (b"head", big)
     assert reads >= len(big) // 4096           # no read took more than its budget
+    sender.join()
     a.close()
     reader.read_some(4096)
     assert reader.eof
