@@ -54,11 +54,14 @@ def hold(seconds: float) -> dict[str, Any]:
 
 
 def big_trajectory(steps: int = 10_000) -> dict[str, Any]:
+    """A legal trajectory of ``steps`` steps: 380 kB of JSON on the wire for 10,000."""
     cycle: list[dict[str, Any]] = []
     for i in range(steps // 2):
-        cycle += [{"move_to": "G" if i % 2 == 0 else "S", "duration_s": 0.3}, {"hold_s": 0.05}]
-    return {"format": 1, "name": "big", "points": {"S": [0.0, 0.4, -0.9], "G": [0.01, 0.405, -0.905]},
-            "start": "S", "cycle": cycle}
+        cycle += [{"move_to": "grasp_point" if i % 2 == 0 else "start_point", "duration_s": 0.3125390625},
+                  {"hold_s": 0.0625390625}]
+    return {"format": 1, "name": "big", "points": {"start_point": [0.0, 0.4, -0.9],
+                                                   "grasp_point": [0.01, 0.405, -0.905]},
+            "start": "start_point", "cycle": cycle}
 
 
 class Load:

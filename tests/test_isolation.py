@@ -9,6 +9,7 @@ import json
 import os
 import signal
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -19,7 +20,10 @@ import pytest
 from daemon import protocol
 from daemon.cli import Client, DaemonUnreachable
 from daemon.ipc import stop_datagram
-from test_cli import SHORT, Daemon, ctl
+from test_cli import ROOT, SHORT, Daemon, ctl
+
+sys.path.insert(0, str(ROOT / "bench"))
+from operator_load import big_trajectory  # noqa: E402  (the bench's 10,000-step, 380 kB request)
 
 pytestmark = pytest.mark.slow
 
@@ -27,15 +31,6 @@ pytestmark = pytest.mark.slow
 LONG = {"format": 1, "name": "long", "points": {"S": [0.0, 0.4, -0.9], "G": [0.15, 0.45, -0.95]}, "start": "S",
         "cycle": [{"hold_s": 1.0}, {"move_to": "G", "duration_s": 14.0}, {"hold_s": 1.0},
                   {"move_to": "S", "duration_s": 14.0}], "repeat": 2}
-
-
-def big_trajectory(steps: int = 10_000) -> dict:
-    """A legal 10,000-step trajectory mapping (about 380 kB of JSON)."""
-    cycle = []
-    for i in range(steps // 2):
-        cycle += [{"move_to": "G" if i % 2 == 0 else "S", "duration_s": 0.3}, {"hold_s": 0.05}]
-    return {"format": 1, "name": "big", "points": {"S": [0.0, 0.4, -0.9], "G": [0.01, 0.405, -0.905]},
-            "start": "S", "cycle": cycle}
 
 
 def loop_pid(d: Daemon) -> int:
@@ -69,11 +64,21 @@ def estop_is_taken(d: Daemon) -> None:
 
 
 def d_status_state(d: Daemon) -> str:
-    """The state, through the operator socket when it has a free slot (a flood may hold them all)."""
-    try:
-        return d.status()["state"]
-    except DaemonUnreachable:
-        return "ESTOP"
+    """The state, asking again while a flood holds every slot (the reserved one serves status)."""
+    got: list[str] = []
+
+    def served() -> bool:
+        try:
+            with Client(d.socket, timeout_s=30.0) as c:
+                reply = c.request("status")
+        except DaemonUnreachable:
+            return False
+        if reply.ok:
+            got.append(reply.data["state"])
+        return reply.ok
+
+    d.wait_until(served, "a status reply")
+    return got[0]
 
 
 class Flood:
@@ -142,7 +147,7 @@ def test_a_run_the_state_cannot_take_is_refused_before_its_trajectory_is_read(da
 def test_estop_is_taken_during_a_flood_of_large_run_requests(daemon: Daemon) -> None:
     running(daemon)
     big = big_trajectory()
-    assert len(json.dumps(big)) > 300_000
+    assert len(protocol.encode_request("run", {"trajectory": big})) > 350_000     # bytes on the wire
     flood, replies = Flood(), []
 
     def large_run() -> None:
