@@ -72,6 +72,7 @@ class Load:
         self.threads: list[threading.Thread] = []
         self.held: list[socket.socket] = []
         self.done = 0
+        self.replies: list[protocol.Reply] = []     # of the run requests
 
     def spawn(self, n: int, body: Any) -> None:
         def loop() -> None:
@@ -105,7 +106,7 @@ def start_load(name: str, sock: Path, big: dict[str, Any]) -> Load:
 
     def request(cmd: str, args: dict[str, Any] | None = None) -> None:
         with Client(sock, timeout_s=30.0) as c:
-            c.request(cmd, args)
+            load.replies.append(c.request(cmd, args))
 
     if name == "status_pollers":
         def poll() -> None:

@@ -10,9 +10,7 @@ import os
 import signal
 import socket
 import sys
-import threading
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -23,7 +21,7 @@ from daemon.ipc import stop_datagram
 from test_cli import ROOT, SHORT, Daemon, ctl
 
 sys.path.insert(0, str(ROOT / "bench"))
-from operator_load import big_trajectory  # noqa: E402  (the bench's 10,000-step, 380 kB request)
+from operator_load import big_trajectory, start_load  # noqa: E402  (the bench's floods and its 380 kB request)
 
 pytestmark = pytest.mark.slow
 
@@ -81,43 +79,6 @@ def d_status_state(d: Daemon) -> str:
     return got[0]
 
 
-class Flood:
-    """Threads that keep hammering the daemon until :meth:`stop`."""
-
-    def __init__(self) -> None:
-        self.halt = threading.Event()
-        self.threads: list[threading.Thread] = []
-        self.sockets: list[socket.socket] = []
-        self.counts: dict[str, int] = {}
-
-    def spawn(self, name: str, n: int, body: Callable[[], None]) -> None:
-        def loop() -> None:
-            while not self.halt.is_set():
-                try:
-                    body()
-                    self.counts[name] = self.counts.get(name, 0) + 1
-                except (OSError, DaemonUnreachable):
-                    time.sleep(0.01)
-
-        for _ in range(n):
-            t = threading.Thread(target=loop, daemon=True)
-            t.start()
-            self.threads.append(t)
-
-    def connect(self, path: Path) -> socket.socket:
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        s.connect(str(path))
-        self.sockets.append(s)
-        return s
-
-    def stop(self) -> None:
-        self.halt.set()
-        for s in self.sockets:
-            s.close()
-        for t in self.threads:
-            t.join(timeout=30)
-
-
 @pytest.fixture(scope="module")
 def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Daemon]:
     d = Daemon(tmp_path_factory.mktemp("iso"))
@@ -148,38 +109,20 @@ def test_estop_is_taken_during_a_flood_of_large_run_requests(daemon: Daemon) -> 
     running(daemon)
     big = big_trajectory()
     assert len(protocol.encode_request("run", {"trajectory": big})) > 350_000     # bytes on the wire
-    flood, replies = Flood(), []
-
-    def large_run() -> None:
-        replies.append(request(daemon, "run", {"trajectory": big, "controller": "dhp"}))
-
-    flood.spawn("run", 5, large_run)
+    flood = start_load("large_runs", daemon.socket, big)          # 5 clients, over and over
     try:
-        daemon.wait_until(lambda: len(replies) >= 5, "five large run requests answered")
+        daemon.wait_until(lambda: len(flood.replies) >= 5, "five large run requests answered")
         estop_is_taken(daemon)
     finally:
         flood.stop()
-    assert all(not r.ok and r.code == protocol.REFUSED for r in replies)
+    assert all(not r.ok and r.code == protocol.REFUSED for r in flood.replies)
 
 
 def test_estop_is_taken_during_a_flood_of_status_pollers_and_clients_that_never_read(daemon: Daemon) -> None:
     running(daemon)
-    flood = Flood()
-    flood.spawn("status", 12, lambda: request(daemon, "status"))
-
-    def never_reads() -> None:
-        s = flood.connect(daemon.socket)
-        s.setblocking(False)
-        line = protocol.encode_request("status")
-        while not flood.halt.is_set():
-            try:
-                s.send(line)
-            except BlockingIOError:
-                time.sleep(0.01)
-
-    flood.spawn("silent", 3, never_reads)
+    flood = start_load("status_pollers", daemon.socket, {})      # 12 pollers, 3 that never read
     try:
-        daemon.wait_until(lambda: flood.counts.get("status", 0) >= 50, "the pollers to be served")
+        daemon.wait_until(lambda: flood.done >= 50, "the pollers to be served")
         for _ in range(3):
             estop_is_taken(daemon)
             assert ctl(daemon, "reset")[0] == 0
@@ -189,24 +132,10 @@ def test_estop_is_taken_during_a_flood_of_status_pollers_and_clients_that_never_
 
 def test_estop_is_taken_with_every_slot_held_and_hogs_reconnecting(daemon: Daemon) -> None:
     running(daemon)
-    flood = Flood()
-    for _ in range(200):
-        try:
-            flood.connect(daemon.socket)
-        except OSError:
-            break
-
-    def hog() -> None:                  # takes the reserved slot again and again
-        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        try:
-            s.connect(str(daemon.socket))
-            time.sleep(0.05)
-        finally:
-            s.close()
-
-    flood.spawn("hog", 4, hog)
+    flood = start_load("idle_hogs", daemon.socket, {})           # 200 idle connections, 4 hogs
     try:
-        daemon.wait_until(lambda: flood.counts.get("hog", 0) >= 20, "the hogs to reconnect")
+        assert len(flood.held) > 16
+        daemon.wait_until(lambda: flood.done >= 20, "the hogs to reconnect")
         for _ in range(3):
             estop_is_taken(daemon)
             code, out, _err = ctl(daemon, "stop", "--json")     # a stop in ESTOP is refused, and says why
