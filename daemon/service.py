@@ -1,7 +1,9 @@
 """scorbotd: the service entry point.
 
-Loads the configuration (config/loader.py), builds the control loop, binds the operator socket
-and the stop socket, and forks: the child is the loop process (driver, controllers, safety
+Loads the configuration (config/loader.py), takes the single-instance locks (daemon/locks.py:
+one daemon per socket and per device), closes the runs a dead daemon left without a result
+(daemon/interrupted_runs.py), builds the control loop, binds the operator socket and the stop
+socket, and forks: the child is the loop process (driver, controllers, safety
 machine, limit chain, telemetry ring: daemon/loop_process/), the parent the server process
 (operator socket, request parsing and trajectory validation, telemetry writer, log, systemd:
 daemon/server_process/).  Between them only bounded channels (docs/architecture.md, "Two
@@ -30,6 +32,7 @@ import structlog
 
 from config.loader import ENV_CONFIG, Override, ServiceConfig, load_service_config, parse_set_option
 from config.schema import ConfigError
+from daemon.locks import AlreadyRunning, InstanceLock, service_locks
 from daemon.sdnotify import Notifier
 from daemon.server_process.monitor import Monitor
 from daemon.server_process.operator_server import CommandHandler, OperatorServer
@@ -107,9 +110,15 @@ class Service:
         self._signals = 0
         self._stop_announced = False
         self._announce_lock = threading.Lock()
+        self._locks: list[InstanceLock] = []
+
+    def _release_locks(self) -> None:
+        while self._locks:
+            self._locks.pop().release()
 
     def run(self) -> int:
         from daemon.clock import RealClock
+        from daemon.interrupted_runs import close_interrupted_runs
         from daemon.ipc import status_shm, stop_datagram
         from daemon.loop import ControlLoop
         from daemon.loop_process.endpoint import LoopEndpoint
@@ -137,14 +146,28 @@ class Service:
                                 mode=svc.socket_mode_bits, group=svc.socket_group,
                                 max_clients=svc.max_clients, idle_timeout_s=svc.client_idle_timeout_s)
         stop_path = stop_datagram.stop_socket_path(server.path)
+        # One daemon per socket and per device: the locks before the socket, the driver or the
+        # runs are touched (a second daemon must not close the first one's run as cut short).
+        # The forked loop process inherits them: the device stays locked while it runs.
+        try:
+            for lock in service_locks(server.path, cfg.driver, cfg.driver_options):
+                lock.acquire()
+                self._locks.append(lock)
+        except OSError as exc:
+            log.error("already_running" if isinstance(exc, AlreadyRunning) else "lock_failed", error=str(exc))
+            print(f"scorbotd: {exc}", file=sys.stderr)
+            self._release_locks()
+            return EXIT_RUNTIME
         try:                                  # the socket first: a second daemon fails before the driver
             run_dir.mkdir(parents=True, exist_ok=True)
+            close_interrupted_runs(run_dir)   # before any client can list them; logs each it closes
             server.bind()
             endpoint.stop_socket = stop_datagram.bind(stop_path, svc.socket_mode_bits, svc.socket_group)
         except OSError as exc:
             log.error("socket_failed", path=str(server.path), error=str(exc))
             print(f"scorbotd: cannot listen on {server.path}: {exc}", file=sys.stderr)
             server.close()
+            self._release_locks()
             return EXIT_RUNTIME
         pid = os.fork()
         if pid == 0:                          # the loop process: nothing of the server side runs here
@@ -173,7 +196,7 @@ class Service:
         drain = TelemetryDrain(endpoint.telemetry.ring, writer, loop.sessions.header)
         proxy = LoopProxy(server_end, status_shm.StatusReader(status_map), drain, loop, pid, svc.reply_timeout_s)
         handler = CommandHandler(proxy, arm=cfg.arm, run_root=run_dir, reply_timeout_s=svc.reply_timeout_s,
-                                 status_period_s=cfg.loop.period_s)
+                                 status_period_s=cfg.loop.period_s, telemetry=writer)
         self._install_signals(proxy)
         why = proxy.wait_hello()
         if why is not None:
@@ -182,6 +205,7 @@ class Service:
             server.close()
             stop_path.unlink(missing_ok=True)
             os.waitpid(pid, 0)
+            self._release_locks()
             return EXIT_RUNTIME
         log.info("driver_open", driver=cfg.driver, period_s=cfg.loop.period_s, run_dir=str(run_dir),
                  config=cfg.sources.get("entry"), loop_pid=pid)
@@ -195,6 +219,7 @@ class Service:
             return self._serve(proxy, server, drain)
         finally:
             stop_path.unlink(missing_ok=True)
+            self._release_locks()
 
     def _serve(self, proxy: Any, server: OperatorServer, drain: Any) -> int:
         monitor = Monitor(proxy, self.notifier, server, summary_interval_s=self.cfg.service.status_summary_interval_s,

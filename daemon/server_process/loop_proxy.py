@@ -27,7 +27,7 @@ import structlog
 
 from daemon.ipc import frames
 from daemon.ipc.status_shm import StatusReader
-from daemon.operator import REQUEST_KINDS, FaultRecord, OperatorReply, OperatorRequest, RunResult, StatusSnapshot
+from daemon.operator import REQUEST_KINDS, FaultRecord, OperatorReply, OperatorRequest, StatusSnapshot
 from daemon.server_process.telemetry_drain import TelemetryDrain
 
 log = structlog.get_logger("scorbotd")
@@ -91,28 +91,23 @@ class LoopProxy:
         return self.status().cycle
 
     def status(self) -> StatusSnapshot:
-        """The loop's last published snapshot (with the run's indices once written); the same
-        object until something changes."""
+        """The loop's last published snapshot (FAULT once the loop process has died); the same
+        object until the loop publishes again.  The run's final result is joined by the command
+        handler from the telemetry writer (daemon/run_outcome.py)."""
         with self._status_lock:
             snap = self._reader_status.read()
             assert snap is not None, "the loop publishes its first status before the fork"
-            res = snap.last_result
-            written = None
-            if res is not None and not res.indices and res.run_dir:
-                written = self.drain.result_for(res.run_dir)
-            key = (written is not None, self.died)
+            # The loop process's records that found no ring slot count as dropped in the
+            # writer's health (they never reach it).
+            self.drain.writer.records_lost = self._reader_status.records_lost
             cached = self._status_cache
-            if cached is not None and cached[0] is snap and cached[1] == key:
+            if cached is not None and cached[0] is snap and cached[1] == self.died:
                 return cached[2]
             out = snap
-            if written is not None and res is not None:
-                out = dataclasses.replace(out, last_result=RunResult(
-                    res.trajectory, res.controller, res.end_reason, dict(written.get("indices") or {}),
-                    int(written.get("samples", res.samples)), res.run_dir))
             if self.died:
                 out = dataclasses.replace(out, state="FAULT", faults=(*out.faults, FaultRecord(
                     out.time_s, out.cycle, "loop_process_died", 0, self.died)))
-            self._status_cache = (snap, key, out)
+            self._status_cache = (snap, self.died, out)
             return out
 
     def submit(self, request: OperatorRequest) -> concurrent.futures.Future:

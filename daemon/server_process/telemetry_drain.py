@@ -9,11 +9,9 @@ the loop process's SESSION_END frame has come *and* every chunk it names has bee
 """
 from __future__ import annotations
 
-import collections
 import itertools
 import threading
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import structlog
@@ -25,8 +23,6 @@ log = structlog.get_logger("scorbotd.telemetry")
 
 #: How long the drain waits for a free buffer of a session before counting a chunk as lost [s].
 BUFFER_WAIT_S = 2.0
-#: Results kept for the status (the last activities' indices), by run directory.
-KEEP_RESULTS = 16
 
 
 @dataclass
@@ -37,14 +33,13 @@ class _Entry:
 
 
 class TelemetryDrain:
-    """Sessions by id, the thread draining the ring, the results for the status."""
+    """Sessions by id and the thread draining the ring into them."""
 
     def __init__(self, ring: TelemetryRing, writer: TelemetryWriter, header: dict[str, Any], *,
                  poll_s: float = 0.01) -> None:
         self.ring, self.writer, self.header, self.poll_s = ring, writer, header, poll_s
         self._ids = itertools.count(1)
         self._entries: dict[int, _Entry] = {}
-        self._results: collections.OrderedDict[str, Session] = collections.OrderedDict()
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -95,12 +90,6 @@ class TelemetryDrain:
             if entry is not None:
                 entry.end = (records, records_lost, chunks, result)
 
-    def result_for(self, run_dir: str) -> dict[str, Any] | None:
-        """The written result of the run in ``run_dir`` (None: not (yet) written or unknown)."""
-        with self._lock:
-            session = self._results.get(run_dir)
-        return None if session is None else session.result
-
     def _run(self) -> None:
         while not self._stop.is_set():
             if self._drain_once() == 0:
@@ -138,10 +127,6 @@ class TelemetryDrain:
         session.finish(result)
         with self._lock:
             self._entries.pop(sid, None)
-            if session.run_dir is not None:
-                self._results[str(session.run_dir)] = session
-                while len(self._results) > KEEP_RESULTS:
-                    self._results.popitem(last=False)
         if records_lost:
             log.warning("telemetry_records_lost", run=str(session.run_dir), records=records_lost,
                         why="the loop process found the telemetry ring full")
