@@ -175,7 +175,7 @@ class Session:
         self._i = 0
         self._chunk_no = 0
         self.records = 0
-        self.records_lost = 0          # no free buffer in the cycle (loop side)
+        self._records_lost = 0         # no free buffer in the cycle (loop side): see records_lost
         self.records_dropped = 0       # the writer's outbox was full while the disk failed
         self.write_errors: list[str] = []    # distinct write errors of this run (writer thread)
         self.finished = False
@@ -189,6 +189,18 @@ class Session:
         self._e2: list[np.ndarray] = []   # e rows of phase 2 (writer thread only)
         self._s2: list[np.ndarray] = []
 
+    @property
+    def records_lost(self) -> int:
+        """Records lost because no buffer was free when they came (the writer was behind)."""
+        return self._records_lost
+
+    @records_lost.setter
+    def records_lost(self, value: int) -> None:
+        # Whoever counts a loss here (the cycle, or a ring drain feeding this session) also
+        # counts it in the writer's health: one place to count, none to forget.
+        self.writer.records_lost += value - self._records_lost
+        self._records_lost = value
+
     # -- loop thread -----------------------------------------------------------------------
     def row(self) -> tuple[ChunkBuffer, int] | None:
         """The buffer and row index to fill for this cycle, or None when the record is lost."""
@@ -197,7 +209,6 @@ class Session:
                 self._buf = self._pool.get(block=self.block_when_full, timeout=10.0 if self.block_when_full else None)
             except queue.Empty:
                 self.records_lost += 1
-                self.writer.records_lost += 1
                 return None
         return self._buf, self._i
 

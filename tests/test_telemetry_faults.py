@@ -225,3 +225,12 @@ def test_runs_lists_a_run_that_records_now_apart_from_one_its_daemon_left(tmp_pa
     session.release_dir_lock()
     [summary] = list_runs(tmp_path)
     assert summary.end_reason is None and "closed as cut short at its next start" in summary.note
+
+
+def test_records_lost_for_want_of_a_buffer_count_in_the_writers_health(tmp_path):
+    from daemon.telemetry import TelemetryWriter
+
+    writer = TelemetryWriter(None, chunk_cycles=10, buffer_cycles=20)
+    session = writer.begin("short", "pd", {}, k=0, m=0)
+    session.records_lost += 3            # as the cycle, or a drain of the loop's ring, counts a loss
+    assert session.records_lost == 3 and writer.health().records_dropped == 3
