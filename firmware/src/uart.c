@@ -15,8 +15,8 @@ volatile uint16_t uart_rx_overruns;
 
 void uart_init(void)
 {
+    UCSR0A = _BV(U2X0);                                   /* first: the rate is taken at the UBRR write */
     UBRR0 = (uint16_t)(F_CPU / (8UL * BAUD_RATE) - 1);   /* U2X: 16 MHz / 8 / 1 Mbaud - 1 = 1 */
-    UCSR0A = _BV(U2X0);
     UCSR0C = _BV(UCSZ01) | _BV(UCSZ00);                   /* 8N1 */
     UCSR0B = _BV(RXEN0) | _BV(TXEN0) | _BV(RXCIE0);
 }
@@ -52,6 +52,11 @@ uint8_t uart_getc(uint8_t *b)
     *b = rx_buf[t];
     rx_tail = (uint8_t)((t + 1) & (RX_SIZE - 1));
     return 1;
+}
+
+uint8_t uart_rx_pending(void)
+{
+    return rx_tail != rx_head;
 }
 
 uint8_t uart_tx_free(void)
