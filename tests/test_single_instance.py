@@ -19,6 +19,9 @@ from test_cli import ROOT, SHORT, Daemon, ctl
 
 pytestmark = pytest.mark.slow
 LONGER = SHORT.replace("duration_s: 1.0", "duration_s: 3.0")
+#: The simulated box's watchdog at 2 s instead of 0.3 s: on this shared host the daemon's process
+#: is now and then descheduled for half a second, which these tests are not about.
+PATIENT = ("--set", "driver.override.sim.watchdog_timeout_s=2.0")
 
 
 @pytest.fixture
@@ -35,7 +38,7 @@ def _scorbotd(*args: str) -> subprocess.CompletedProcess:
 
 def test_a_second_daemon_refuses_the_socket_and_a_lost_socket_file_comes_back(tmp_path: Path,
                                                                                longer_file: Path) -> None:
-    d = Daemon(tmp_path)
+    d = Daemon(tmp_path, *PATIENT)
     try:
         second = _scorbotd("--socket", str(d.socket), "--run-dir", str(tmp_path / "other-runs"))
         assert second.returncode == 1
@@ -103,7 +106,7 @@ def test_device_locks_name_the_port_and_refuse_a_second_holder(tmp_path: Path) -
 
 
 def test_a_sigkilled_run_is_closed_as_cut_short_at_the_next_start(tmp_path: Path, longer_file: Path) -> None:
-    d = Daemon(tmp_path, "--set", "loop.telemetry_chunk_cycles=50")
+    d = Daemon(tmp_path, *PATIENT, "--set", "loop.telemetry_chunk_cycles=50")
     assert ctl(d, "start")[0] == 0
     assert ctl(d, "run", str(longer_file), "--controller", "pd")[0] == 0
     d.wait_until(lambda: (d.status()["run"] or {}).get("progress", 0) > 0.4, "the run to be well under way")
@@ -112,7 +115,7 @@ def test_a_sigkilled_run_is_closed_as_cut_short_at_the_next_start(tmp_path: Path
     d.stop(signal.SIGKILL)
     assert not (run_dir / "result.json").exists()
 
-    again = Daemon(tmp_path, log_name="scorbotd-2.log")
+    again = Daemon(tmp_path, *PATIENT, log_name="scorbotd-2.log")
     try:
         [closed] = [e for e in again.log_events() if e["event"] == "run_cut_short"]
         assert closed["run"] == str(run_dir)
