@@ -1,7 +1,8 @@
 """scorbotd with a CAN DAQ node emulator in the same process, on python-can's virtual bus.
 
 The virtual bus lives inside one process, so the end-to-end CAN tests start this script: it
-starts the node (``drivers.emulators.can_daq``) on a channel, then runs the real service
+runs the real service and starts the node (``drivers.emulators.can_daq``) on a channel inside the
+loop process that the service forks (where the driver is), then runs the real service
 (``daemon.service.main``) with the remaining arguments; the daemon's config must point the
 daq-can driver at ``interface: virtual`` and that channel.  Lines on stdin act on the node from
 the test: ``silent_stop`` (stopped without a heartbeat), ``reboot``.
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import threading
 from pathlib import Path
@@ -46,14 +48,26 @@ def main() -> int:
     arm = build(ArmConfig, read_yaml(args.arm), source=args.arm) if args.arm else ArmConfig()
     sim = build(SimArmOptions, json.loads(args.sim), source="--sim")
     peer = build(NodePeer, json.loads(args.peer), source="--peer")
-    handle = start_emulator_thread(arm, "virtual", args.channel, 1, sim, peer=peer)
-    threading.Thread(target=_commands, args=(handle,), daemon=True).start()
+    handles: list[EmulatorHandle] = []
+
+    def start_node() -> None:
+        # scorbotd forks its loop process, and the driver lives there: the node must share that
+        # process's virtual bus, so it starts in the child (threads do not survive a fork).  The
+        # child's first fork hook is the loop process; stdin's commands go to it as well.
+        if handles:
+            return
+        handle = start_emulator_thread(arm, "virtual", args.channel, 1, sim, peer=peer)
+        handles.append(handle)
+        threading.Thread(target=_commands, args=(handle,), daemon=True).start()
+
+    os.register_at_fork(after_in_child=start_node)
     from daemon.service import main as scorbotd
 
     try:
         return scorbotd(argv[split + 1:])
     finally:
-        handle.stop()
+        for handle in handles:
+            handle.stop()
 
 
 if __name__ == "__main__":
