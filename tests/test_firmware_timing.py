@@ -48,3 +48,15 @@ def test_the_tool_refuses_a_loop_in_a_handler(tmp_path):
     proc = subprocess.run([sys.executable, str(FIRMWARE_DIR / "tools" / "isr_cycles.py"), str(elf)],
                           capture_output=True, text=True)
     assert proc.returncode == 1 and "loop" in proc.stderr
+
+
+def test_the_firmware_bench_runs_and_prints_its_figures():
+    """bench/firmware_cosim.py at its smallest size (the figures are not asserted: shared machine)."""
+    import json
+
+    proc = subprocess.run([sys.executable, str(FIRMWARE_DIR.parent / "bench" / "firmware_cosim.py"),
+                           "--requests", "5", "--seconds", "0.3"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    figures = json.loads(proc.stdout)
+    assert figures["size"]["flash_bytes"] > 0 and figures["exchange_avr_us"]["READ"]["median_us"] > 0
+    assert figures["speed"]["idle"]["avr_s_per_wall_s"] > 0
