@@ -76,6 +76,7 @@ def test_power_up_state_is_all_off(link):
     st = link.request(wire.Read())
     assert isinstance(st, wire.State)
     assert st.status == 0 and st.duty == (0, 0, 0)
+    assert link.sim.applied == (0.0, 0.0, 0.0) and link.box.pwm_off_cycle == (0, 0, 0), "no PWM pulse since reset"
     assert all(abs(c) < 200 for c in st.counts), "counting from 0 (the unpowered arm sags a little)"
 
 
