@@ -22,6 +22,7 @@ from config.files import read_yaml, shipped
 from config.schema import build
 from controller.arm import ArmConfig
 from daemon import cli
+from daemon.safety import SafetyConfig
 from drivers.emulators.firmware_box import FirmwareBoxHandle, start_firmware_box
 from drivers.sim_arm import SimArmOptions
 
@@ -80,6 +81,8 @@ class FirmwareDaemon:
                 "--set", "driver.override.max_consecutive_misses=6",
                 "--set", "driver.override.open_timeout_s=5.0",
                 "--set", "driver.override.watchdog_ms=1000"]
+        if "driver_miss_span_s" in SafetyConfig.__dataclass_fields__:   # the daemon's own miss tolerance
+            args += ["--set", "safety.driver_miss_span_s=1.0"]
         env = {k: v for k, v in os.environ.items() if not k.startswith(("SCORBOT_", "NOTIFY_", "WATCHDOG_"))}
         self._log = open(self.log_path, "wb")
         try:
