@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -40,9 +41,14 @@ def test_scorbotd_starts_homes_and_runs_a_trajectory_through_the_firmware(tmp_pa
         assert run.result is not None and run.result["end_reason"] == "finished", run.result
         tracked = run.data["phase"] == 2
         assert tracked.sum() > 100
-        # The arm followed the reference through the firmware's encoders and PWM (a PD run on
-        # a simulation that may run slower than the wall clock: a loose bound, not a quality index).
-        assert abs(run.data["e"][tracked]).max() < 0.2
+        # The arm followed the reference through the firmware's encoders and PWM: every joint
+        # covered most of its move toward G, and the error never reached the whole move (PD lags
+        # by up to 0.2 rad at the turns, on the loopback too: README; a path test, not a quality
+        # index).
+        s_, g = np.array(TRAJECTORY["points"]["S"]), np.array(TRAJECTORY["points"]["G"])
+        travelled = np.abs(run.data["q"][tracked] - s_).max(axis=0)
+        assert (travelled > 0.5 * np.abs(g - s_)).all(), travelled
+        assert np.abs(run.data["e"][tracked]).max() < 0.3
         assert d.box.avr_time_s > 3.0
         code, _, err = d.ctl("stop")
         assert code == 0, err
