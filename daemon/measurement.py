@@ -20,7 +20,7 @@ import numpy as np
 
 from controller import plant_model
 from controller.arm import ArmConfig
-from daemon.safety import POWERED, SafetyConfig, SafetyMachine
+from daemon.safety import POWERED, SafetyConfig, SafetyMachine, State
 from daemon.velocity import VelocityEstimator
 from drivers.base import Driver, Feedback, Vec3
 
@@ -30,8 +30,9 @@ FaultSink = Callable[..., None]
 #: The encoder-jump check allows the motion of at most this many periods, however long since the
 #: last good read (after a 2 s outage 5 v_max dt let a wrong zero of 10 rad through).
 JUMP_CHECK_MAX_PERIODS = 3
-#: Failed reads for longer than this many periods lose an incremental encoder's zero (the device
-#: may have rebooted with its counters at 0, or the arm moved unobserved).
+#: Failed reads for longer than this many periods (or than safety.driver_miss_span_s, if longer)
+#: lose an incremental encoder's zero (the device may have rebooted with its counters at 0, or
+#: the arm moved unobserved).
 OUTAGE_UNHOMES_PERIODS = 5
 #: The serial box's clock wraps at 2^32 us; a step back by that much is a wrap, not a reboot.
 DEVICE_CLOCK_WRAP_S = 2 ** 32 * 1e-6
@@ -77,6 +78,8 @@ class Measurement:
         self.fb: Feedback | None = None
         self.read_error: str | None = None
         self.failed_reads = 0
+        self.missed_reads = 0           # failed reads in total, tolerated ones included
+        self._last_reply_s: float | None = None
         self.unhomed_why = ["", "", ""]
         self.calibration_kept = [False, False, False]
         self._prev_q_raw: list[float] | None = None
@@ -85,6 +88,10 @@ class Measurement:
         self._prev_dev_time: float | None = None
         self._freeze_cycles = [0, 0, 0]
         self._freeze_window = safety.freeze_window_cycles(period_s)
+        # The jump check allows the motion of a few periods, and of any gap the miss span lets the
+        # loop ride out without a fault (the arm keeps moving meanwhile).
+        self._outage_unhomes_s = max(OUTAGE_UNHOMES_PERIODS * period_s, safety.driver_miss_span_s)
+        self._jump_dt_cap = max(JUMP_CHECK_MAX_PERIODS * period_s, safety.driver_miss_span_s + period_s)
         # Per-joint thresholds, computed once (the same expressions, the same floats).
         self._jump_rate = tuple(safety.encoder_jump_factor * v for v in arm.limits.v_max_rad_s)
         lim, hm = arm.limits, safety.hard_limit_margin_rad
@@ -97,9 +104,12 @@ class Measurement:
         try:
             fb = self._driver.read()
         except TimeoutError as exc:
-            self.fb, self.read_error = None, f"driver timeout: {exc}"
             self.failed_reads += 1
-            self._fault("driver_timeout", str(exc) or "no reply", now)
+            self.missed_reads += 1
+            if self.fb is not None and self.tolerates_miss(now):
+                return      # within safety.driver_miss_span_s: this cycle works on the last sample
+            self.fb, self.read_error = None, f"driver timeout: {exc}"
+            self._fault("driver_timeout", self.timeout_cause(str(exc) or "no reply", now), now)
             return
         except (OSError, ValueError) as exc:
             self.fb, self.read_error = None, f"driver link: {exc}"
@@ -107,6 +117,7 @@ class Measurement:
             self._fault("driver_io", f"{type(exc).__name__}: {exc}", now)
             return
         self.fb, self.read_error = fb, None
+        self._last_reply_s = now
         if not fb.referenced:
             self._check_zero_kept(fb, now)
         self.failed_reads = 0
@@ -127,7 +138,7 @@ class Measurement:
             ddev = fb.device_time_s - self._prev_dev_time
             if 0.0 < ddev < 10.0 * self._h:
                 dt = ddev
-        self._jump_check(q_raw, min(max(dt, self._h), JUMP_CHECK_MAX_PERIODS * self._h), now)
+        self._jump_check(q_raw, min(max(dt, self._h), self._jump_dt_cap), now)
         self._freeze_check(fb, u_written, now)
         self._prev_q_raw, self._prev_counts = q_raw, fb.counts
         self._prev_time, self._prev_dev_time = now, fb.device_time_s
@@ -140,6 +151,21 @@ class Measurement:
             self._fault("nonfinite_feedback", "velocity not finite", now)
             self.qd = np.zeros(3)
 
+    def tolerates_miss(self, now: float) -> bool:
+        """True while a failed driver call is inside ``safety.driver_miss_span_s`` of the last
+        good reply (no fault yet: the device keeps its last output, its watchdog bounds it)."""
+        span = self._safety.driver_miss_span_s
+        return span > 0 and self._last_reply_s is not None and now - self._last_reply_s < span
+
+    def timeout_cause(self, what: str, now: float) -> str:
+        """The driver_timeout fault's text: what failed, for how long, what to check and which
+        settings set the deadlines."""
+        gap = f"no reply for {now - self._last_reply_s:.3g} s" if self._last_reply_s is not None else "no reply yet"
+        settings = self._driver.timeout_settings()
+        return (f"{what} ({gap}, tolerated up to safety.driver_miss_span_s = {self._safety.driver_miss_span_s:g} s). "
+                "Check the cable and the device's power; on a loaded host give the loop SCHED_FIFO and locked "
+                "memory (loop.realtime_priority, loop.lock_memory)" + (f"; deadlines: {settings}" if settings else ""))
+
     def _check_zero_kept(self, fb: Feedback, now: float) -> None:
         """Un-home the incremental joints when their zero may be gone: after a read outage longer
         than a few periods, or when the device clock went backwards (the device rebooted)."""
@@ -147,7 +173,7 @@ class Measurement:
             return
         why = ""
         gap = now - self._prev_time
-        if self.failed_reads and gap > OUTAGE_UNHOMES_PERIODS * self._h:
+        if self.failed_reads and gap > self._outage_unhomes_s:
             why = f"no feedback for {gap:.3g} s"
         elif self._prev_dev_time is not None and fb.device_time_s < self._prev_dev_time:
             back = self._prev_dev_time - fb.device_time_s
@@ -177,7 +203,9 @@ class Measurement:
         if counts[0] != prev[0] and counts[1] != prev[1] and counts[2] != prev[2]:
             self._freeze_cycles = [0, 0, 0]    # every encoder moved (the usual cycle): G not needed
             return
-        g = plant_model.gravity(self._model, self.q)
+        # While commissioning the pose is not known (not homed, the direction being measured):
+        # the drive itself counts, not its part beyond the model's gravity.
+        g = (0.0, 0.0, 0.0) if self._machine.state is State.COMMISSIONING else plant_model.gravity(self._model, self.q)
         for j in range(3):
             pushing = abs(u_written[j] - g[j]) > self._safety.encoder_freeze_u
             if pushing and counts[j] == prev[j]:

@@ -35,7 +35,8 @@ import numpy as np
 from config.schema import spec
 from controller import plant_model
 from controller.arm import ArmConfig
-from controller.plant_model import PlantParams
+from controller.plant_model import Plant
+from controller.plants import PlantOptions, plant_pair
 from drivers.base import clamp_finite
 
 Vec3 = tuple[float, float, float]
@@ -69,6 +70,16 @@ class SimArmOptions:
     overcurrent_u: float = spec(0.6, gt=0.0, le=1.0,
                                 doc="|u| above this on a stalled joint (locked rotor or end stop) ...")
     overcurrent_after_s: float = spec(0.3, gt=0.0, le=60.0, doc="... for this long latches 'overcurrent'")
+    plant: PlantOptions = field(default_factory=PlantOptions,
+                                metadata={"doc": "the arm's own plant, apart from the controllers' model "
+                                                 "(controller/plants.py)"})
+    motor_direction: tuple[int, int, int] = spec((1, 1, 1),
+                                                 doc="the wiring: +1 where a positive device output drives the "
+                                                     "joint toward a positive angle, -1 where it drives it back")
+
+    def __post_init__(self) -> None:
+        if any(isinstance(d, bool) or d not in (-1, 1) for d in self.motor_direction):
+            raise ValueError("motor_direction entries must be +1 or -1")
 
     @property
     def step_s(self) -> float:
@@ -172,19 +183,20 @@ class SimArm:
     Args:
         arm: geometry, end stops, encoders (counts per rad, direction) and home switches.
         options: simulation and device options.
-        plant: the true plant parameters; default the nominal ones of ``arm.plant_variant``.
-        load: the parameters while the payload is carried; default
-            ``plant_model.load_params(arm.plant_variant)``.
+        plant: the true plant; default the one ``options.plant`` names (``nominal``: the nominal
+            parameters of ``arm.plant_variant``).
+        load: the plant while the payload is carried; default the load set of ``options.plant``.
         t0_s: the device time at power-up [s].
     """
 
     def __init__(self, arm: ArmConfig, options: SimArmOptions = SimArmOptions(),
-                 plant: PlantParams | None = None, load: PlantParams | None = None,
+                 plant: Plant | None = None, load: Plant | None = None,
                  t0_s: float = 0.0) -> None:
         self.arm = arm
         self.options = options
-        self._plant = plant or plant_model.nominal_params(arm.plant_variant)
-        self._load = load or plant_model.load_params(arm.plant_variant)
+        default_plant, default_load = plant_pair(options.plant, arm.plant_variant)
+        self._plant = plant or default_plant
+        self._load = load or default_load
         self._params = self._plant
         self._payload = False
         self._lock = threading.RLock()
@@ -212,7 +224,8 @@ class SimArm:
         self._offset = [0, 0, 0] if options.absolute_encoders else list(self._raw_counts())
         self._held = [r - o for r, o in zip(self._raw_counts(), self._offset)]
         self._requested = [0.0, 0.0, 0.0]
-        self._applied = [0.0, 0.0, 0.0]
+        self._applied = [0.0, 0.0, 0.0]      # the device output (duty / DAC scale), before the wiring
+        self._wiring = np.array(options.motor_direction, dtype=np.float64)   # device output -> joint drive
         self._enabled = False
         self._latched: set[str] = set()
         self._last_feed_s = self._t
@@ -268,8 +281,8 @@ class SimArm:
         return self._payload
 
     @property
-    def params(self) -> PlantParams:
-        """The plant parameters in force (nominal or load)."""
+    def params(self) -> Plant:
+        """The plant in force (without or with the load)."""
         return self._params
 
     @property
@@ -481,7 +494,7 @@ class SimArm:
         n = max(1, math.ceil(span_s / self._step_s - 1e-9))
         dt = span_s / n
         x = np.array(self._q + self._qd, dtype=np.float64)
-        u = np.array(self._applied, dtype=np.float64)
+        u = np.array(self._applied, dtype=np.float64) * self._wiring
         while n > 0:
             stalled = self.faults.stalled
             if stalled[0] or stalled[1] or stalled[2]:
@@ -500,7 +513,7 @@ class SimArm:
             if taken < 0:
                 x = np.array(self._constrain(tuple(out[:6].tolist()), tuple(out[6:].tolist()), dt),
                              dtype=np.float64)
-                u = np.array(self._applied, dtype=np.float64)  # an over-current trip zeroes the output at once
+                u = np.array(self._applied, dtype=np.float64) * self._wiring  # an over-current trip zeroes it at once
             else:
                 x = out[6:]
             n -= steps
@@ -517,10 +530,10 @@ class SimArm:
                 q[j], qd[j] = q0[j], 0.0
             elif q[j] <= self._lo[j]:
                 q[j], qd[j] = self._lo[j], max(0.0, qd[j])
-                stalled[j] = self._applied[j] < 0.0
+                stalled[j] = self._applied[j] * self._wiring[j] < 0.0
             elif q[j] >= self._hi[j]:
                 q[j], qd[j] = self._hi[j], min(0.0, qd[j])
-                stalled[j] = self._applied[j] > 0.0
+                stalled[j] = self._applied[j] * self._wiring[j] > 0.0
         self._check_overcurrent(stalled, dt)
         return (*q, *qd)
 
