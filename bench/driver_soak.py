@@ -12,8 +12,9 @@ in alternating blocks so that both see the same host load:
 Per setting, per minute: ``misses`` (replies not there by the deadline, each retried),
 ``failed_calls`` (three misses in a row: DriverTimeout raised), ``latched_faults`` (what the
 daemon would latch: old, every failed call; new, a failed call more than the miss span after
-the last good reply).  Usage: ``python bench/driver_soak.py [--seconds 60] [--block 5]``
-(seconds per setting; the run takes twice that).
+the last good reply).  Usage: ``python bench/driver_soak.py [--seconds 60] [--block 5]
+[--realtime PRIORITY]`` (seconds per setting; the run takes twice that; ``--realtime`` as the
+real-arm deployments run: SCHED_FIFO and locked memory).
 """
 from __future__ import annotations
 
@@ -99,7 +100,15 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=60.0, help="soak time per setting [s]")
     p.add_argument("--block", type=float, default=5.0, help="alternate the settings every this many seconds")
+    p.add_argument("--realtime", type=int, default=None, metavar="PRIORITY",
+                   help="run on SCHED_FIFO at this priority with locked memory, as the real-arm deployments "
+                        "do (the emulator threads inherit it); default: the normal scheduler")
     args = p.parse_args()
+    warnings: list[str] = []
+    if args.realtime is not None:
+        from daemon.realtime import apply_realtime
+
+        warnings = apply_realtime(args.realtime, None, True)    # before the threads start: they inherit it
     soaks = [Soak(name, options, span) for name, (options, span) in SETTINGS.items()]
     try:
         done = 0.0
@@ -114,6 +123,7 @@ def main() -> int:
             s.close()
     old, new = results["old"]["latched_faults_per_min"], results["new"]["latched_faults_per_min"]
     print(json.dumps({"bench": "driver_soak", "python": platform.python_version(), "period_s": PERIOD_S,
+                      "realtime_priority": args.realtime, "realtime_not_granted": warnings,
                       "seconds_per_setting": args.seconds, "settings": results,
                       "latched_old_over_new": round(old / new, 2) if new else None}, indent=2))
     return 0
