@@ -214,16 +214,18 @@ def test_a_current_spike_shorter_than_the_filter_does_not_trip(link):
 
 def test_home_switches_are_debounced(link):
     link.sim.faults.force_switch(2, True)
-    link.box.wait_cycles(1)
-    changed = link.box.avr_cycle
-    seen = None
+    st = None
     for _ in range(200):
         st = link.request(wire.Read())
         if st.switches == 0b010:
-            seen = link.box.avr_cycle
             break
-    assert seen is not None, "the closed switch never showed"
-    assert us(seen - changed) >= 3_000, "a 4 ms debounce cannot pass a change in less than 3 ms"
+    assert st is not None and st.switches == 0b010, "the closed switch never showed"
+    # Both ends in AVR time: the pin change is the harness's record (the cycle it drove the new
+    # level from) and the sample is the box's own clock in the reply (Timer1 from reset, 1 us).
+    # The host's view of AVR time lags by as many 1 ms steps as the host was descheduled, which on
+    # a loaded machine once made the debounce look 2 ms long.
+    changed_us = us(link.box.input_changed_cycle["home"])
+    assert st.time_us - changed_us >= 3_000, "a 4 ms debounce cannot pass a change in less than 3 ms"
 
 
 def test_home_switch_polarity_is_a_build_option():
