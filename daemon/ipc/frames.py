@@ -19,7 +19,7 @@ _HEAD = struct.Struct("<IB")
 MAX_FRAME_BYTES = 64 << 20
 
 # Frame kinds.  Server -> loop:
-REQUEST = ord("R")        # marshal (id, kind, source, peer_uid, deadline_ns, session_id, run_dir, k, m), payload
+REQUEST = ord("R")        # marshal (id, kind, source, peer_uid, deadline_ns, session_id, run_dir, k, m, joints), payload
 SHUTDOWN = ord("S")       # b"": controlled stop and exit
 # Loop -> server:
 HELLO = ord("H")          # marshal (pid, realtime warnings): the driver is open, the loop cycles

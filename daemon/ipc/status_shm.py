@@ -6,7 +6,8 @@ Layout of the mapping (little endian)::
     8   u32  crc32      of the payload
     12  u32  length     of the payload [bytes]
     16  payload         the numbers of _NUMBERS, then the "slow" part (marshal of the faults, the
-                        activity's names, the last result, why joints are unhomed, the driver)
+                        activity's names, the last result, why joints are unhomed, the driver,
+                        the last commissioning's report)
 
 The writer bumps ``seq`` to odd, writes the payload and its crc, and bumps ``seq`` to even.  A
 reader copies the payload between two reads of ``seq`` and accepts it only when both reads are
@@ -28,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from daemon.operator import FaultRecord, LoopStats, RunResult, StatusSnapshot
+from daemon.protocol import plain_json
 from daemon.safety import State
 
 #: Bytes of the mapping: the header and the payload (the slow part is cut to fit, faults first).
@@ -63,7 +65,8 @@ class StatusWriter:
     def write(self, pub: Any) -> None:
         """Publish one cycle's :class:`daemon.loop.Published` values."""
         run = pub.run
-        key = (pub.faults, None if run is None else (run[0], run[1], run[3]), pub.last_result, pub.unhomed_why)
+        key = (pub.faults, None if run is None else (run[0], run[1], run[3]), pub.last_result, pub.unhomed_why,
+               id(pub.commission))
         if key != self._slow_key:
             self._slow_key = key
             self._slow = _encode_slow(pub, self._driver)
@@ -95,8 +98,9 @@ def _encode_slow(pub: Any, driver: str) -> bytes:
     result = None if res is None else (res.trajectory, res.controller, res.end_reason,
                                        {k: list(v) for k, v in res.indices.items()}, res.samples, res.run_dir)
     run = None if pub.run is None else (pub.run[0], pub.run[1], pub.run[3])
+    commission = None if pub.commission is None else plain_json(pub.commission)   # marshal takes plain data only
     while True:
-        blob = marshal.dumps((tuple(faults), run, result, tuple(pub.unhomed_why), driver))
+        blob = marshal.dumps((tuple(faults), run, result, tuple(pub.unhomed_why), driver, commission))
         if len(blob) <= _MAX_SLOW or not faults:
             return blob[:_MAX_SLOW]
         faults = faults[len(faults) // 2 + 1:] if len(faults) > 1 else []   # keep the latest
@@ -113,7 +117,7 @@ class StatusReader:
         self._seq = -1
         self._snap: StatusSnapshot | None = None
         self._slow_blob = b""
-        self._slow: tuple[Any, ...] = ((), None, None, (), "")
+        self._slow: tuple[Any, ...] = ((), None, None, (), "", None)
         #: Copies rejected (torn by a concurrent write) so far.
         self.retries = 0
         #: Telemetry records the loop process lost (its ring was full), as of the last read.
@@ -153,7 +157,7 @@ class StatusReader:
         slow = payload[_NUMBERS.size:]
         if slow != self._slow_blob:
             self._slow_blob, self._slow = slow, marshal.loads(slow)
-        faults, run, result, unhomed_why, driver = self._slow
+        faults, run, result, unhomed_why, driver, commission = self._slow
         homed = (n[3], n[4], n[5])
         v = n[6:21]
         self.records_lost = n[30]
@@ -163,7 +167,7 @@ class StatusReader:
             q=v[0:3], qd=v[3:6], e=v[6:9], s=v[9:12], u=v[12:15], loop=LoopStats(*n[21:29]),
             run=None if run is None else _run_info(run, n[29]),
             last_result=None if result is None else RunResult(*result), driver=driver,
-            unhomed_why=tuple(_unhomed(unhomed_why, homed)))
+            unhomed_why=tuple(_unhomed(unhomed_why, homed)), commission=commission)
 
 
 def _run_info(run: tuple[str, str, str | None], progress: float) -> Any:

@@ -182,7 +182,7 @@ class LoopEndpoint:
 
     def _request(self, body: bytes) -> None:
         header, payload = frames.split_request(body)
-        rid, kind, source, uid, deadline, session_id, run_dir, k, m = marshal.loads(header)
+        rid, kind, source, uid, deadline, session_id, run_dir, k, m, joints = marshal.loads(header)
         loop = self.loop
         trajectory = controller = session = None
         try:
@@ -198,7 +198,7 @@ class LoopEndpoint:
                                                     f"{type(exc).__name__}: {exc}"))
             return
         request = OperatorRequest(kind, trajectory=trajectory, controller=getattr(controller, "name", None),
-                                  peer_uid=uid, source=source)
+                                  peer_uid=uid, source=source, joints=tuple(joints))
         fut = loop.submit_prepared(request, controller=controller, session=session)
         self._waiting.append((deadline, fut))
         fut.add_done_callback(lambda f, r=rid, c=kind: self._reply_future(r, c, f))

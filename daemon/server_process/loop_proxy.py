@@ -149,7 +149,8 @@ class LoopProxy:
             return fut
         rid = next(self._ids)
         deadline_ns = time.monotonic_ns() + int(self.reply_timeout_s * 1e9)
-        header = marshal.dumps((rid, kind, request.source, request.peer_uid, deadline_ns, sid, run_dir, k, m))
+        header = marshal.dumps((rid, kind, request.source, request.peer_uid, deadline_ns, sid, run_dir, k, m,
+                                tuple(request.joints)))
         with self._lock:
             self._pending[rid] = (fut, sid, kind)
         try:
