@@ -1,8 +1,9 @@
 """scorbotd with a CAN DAQ node emulator in the same process, on python-can's virtual bus.
 
 The virtual bus lives inside one process, so the end-to-end CAN tests start this script: it
-starts the node (``drivers.emulators.can_daq``) on a channel, then runs the real service
-(``daemon.service.main``) with the remaining arguments; the daemon's config must point the
+runs the real service (``daemon.service.main``) with the remaining arguments and starts the node
+(``drivers.emulators.can_daq``) on a channel in the service's loop process, right after the
+fork (where the driver opens); the daemon's config must point the
 daq-can driver at ``interface: virtual`` and that channel.  Lines on stdin act on the node from
 the test: ``silent_stop`` (stopped without a heartbeat), ``reboot``.
 
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import threading
 from pathlib import Path
@@ -46,14 +48,16 @@ def main() -> int:
     arm = build(ArmConfig, read_yaml(args.arm), source=args.arm) if args.arm else ArmConfig()
     sim = build(SimArmOptions, json.loads(args.sim), source="--sim")
     peer = build(NodePeer, json.loads(args.peer), source="--peer")
-    handle = start_emulator_thread(arm, "virtual", args.channel, 1, sim, peer=peer)
-    threading.Thread(target=_commands, args=(handle,), daemon=True).start()
+    def node_in_the_loop_process() -> None:
+        # The virtual bus exists inside one process, and the driver opens in the service's loop
+        # process (forked by daemon.service): the node (and the stdin commands) start there.
+        handle = start_emulator_thread(arm, "virtual", args.channel, 1, sim, peer=peer)
+        threading.Thread(target=_commands, args=(handle,), daemon=True).start()
+
+    os.register_at_fork(after_in_child=node_in_the_loop_process)
     from daemon.service import main as scorbotd
 
-    try:
-        return scorbotd(argv[split + 1:])
-    finally:
-        handle.stop()
+    return scorbotd(argv[split + 1:])
 
 
 if __name__ == "__main__":
