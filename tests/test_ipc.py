@@ -29,7 +29,7 @@ def published(i: int, *, faults: int = 0, run: bool = True) -> Published:
                      v, v, LoopStats(*(float(i),) * 6, i, i),
                      ("paper", "dhp", (i % 100) / 100.0, f"/runs/{i}") if run else None,
                      RunResult("paper", "dhp", "finished", {"e_max": [float(i)] * 3}, i, f"/runs/{i}"),
-                     (f"why {i}", "", ""))
+                     (f"why {i}", "", ""), {"joints": [{"joint": 1, "sign": -1}], "cycle": i} if i % 2 else None)
 
 
 def consistent(snap) -> int:
@@ -54,6 +54,7 @@ def test_a_snapshot_reads_back_as_written(i: int, faults: int, run: bool) -> Non
     assert snap.q == (float(i), float(i) + 0.5, float(i) + 0.25)
     assert snap.last_result.indices == {"e_max": [float(i)] * 3}
     assert snap.unhomed_why == ((f"why {i}",) if not snap.homed[0] else ())
+    assert snap.commission == ({"joints": [{"joint": 1, "sign": -1}], "cycle": i} if i % 2 else None)
 
 
 def test_the_reader_returns_the_same_object_until_the_next_write() -> None:

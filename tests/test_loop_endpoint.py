@@ -63,7 +63,7 @@ class EndpointRig:
     def send(self, kind: str, payload: bytes = b"", session: int | None = None, deadline_s: float = 60.0) -> int:
         self.ids += 1
         header = marshal.dumps((self.ids, kind, "test", None, time.monotonic_ns() + int(deadline_s * 1e9), session,
-                                None, 0, 0))
+                                None, 0, 0, (1, 2, 3)))
         self.server.setblocking(True)
         self.server.sendall(frames.encode_request(header, payload))
         self.server.setblocking(False)
@@ -93,7 +93,7 @@ def test_a_large_request_crosses_in_bounded_reads_over_several_cycles(rig: Endpo
     payload = pickle.dumps((traj, rig.loop.new_tracker("pd")), protocol=pickle.HIGHEST_PROTOCOL)
     rig.server.setblocking(True)
     rig.ids += 1
-    header = marshal.dumps((rig.ids, "run", "test", None, time.monotonic_ns() + 60 * 10**9, 1, None, 0, 0))
+    header = marshal.dumps((rig.ids, "run", "test", None, time.monotonic_ns() + 60 * 10**9, 1, None, 0, 0, (1, 2, 3)))
     frame = frames.encode_request(header, payload)
     import threading
 

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from daemon.operator import FaultRecord, LoopStats, RunResult, StatusSnapshot
+from daemon.protocol import plain_json
 from daemon.safety import State
 
 #: Bytes of the mapping: the header and the payload (the slow part is cut to fit, faults first).
@@ -65,7 +66,7 @@ class StatusWriter:
         """Publish one cycle's :class:`daemon.loop.Published` values."""
         run = pub.run
         key = (pub.faults, None if run is None else (run[0], run[1], run[3]), pub.last_result, pub.unhomed_why,
-               pub.commission)
+               id(pub.commission))
         if key != self._slow_key:
             self._slow_key = key
             self._slow = _encode_slow(pub, self._driver)
@@ -97,8 +98,9 @@ def _encode_slow(pub: Any, driver: str) -> bytes:
     result = None if res is None else (res.trajectory, res.controller, res.end_reason,
                                        {k: list(v) for k, v in res.indices.items()}, res.samples, res.run_dir)
     run = None if pub.run is None else (pub.run[0], pub.run[1], pub.run[3])
+    commission = None if pub.commission is None else plain_json(pub.commission)   # marshal takes plain data only
     while True:
-        blob = marshal.dumps((tuple(faults), run, result, tuple(pub.unhomed_why), driver, pub.commission))
+        blob = marshal.dumps((tuple(faults), run, result, tuple(pub.unhomed_why), driver, commission))
         if len(blob) <= _MAX_SLOW or not faults:
             return blob[:_MAX_SLOW]
         faults = faults[len(faults) // 2 + 1:] if len(faults) > 1 else []   # keep the latest
