@@ -99,9 +99,17 @@ class Client:
 class Ctl:
     """One scorbotctl invocation: the parsed options, the output streams and the client."""
 
-    def __init__(self, args: argparse.Namespace, out: TextIO, err: TextIO) -> None:
+    def __init__(self, args: argparse.Namespace, out: TextIO, err: TextIO, argv: Sequence[str] = ()) -> None:
         self.args, self.out, self.err = args, out, err
         self._client: Client | None = None
+        self.argv = list(argv)
+
+    @property
+    def command_line(self) -> str:
+        """This invocation as a person would retype it (for the reports it makes)."""
+        from daemon.report_index import command_line
+
+        return command_line(self.argv)
 
     @property
     def client(self) -> Client:
@@ -210,18 +218,48 @@ class Ctl:
         reply = self.client.request("runs")
         return self.finish(reply, cli_format.format_runs((reply.data or {}).get("runs", [])) if reply.ok else None)
 
+    def run_path(self) -> Path | None:
+        """``args.run`` as a run directory: a folder here, else a run the daemon lists by that name
+        or path (None, with the message printed, if neither)."""
+        path = Path(self.args.run)
+        if path.is_dir():
+            return path
+        runs = (self.client.request("runs").data or {}).get("runs", [])
+        match = [r for r in runs if self.args.run in (r.get("name"), r.get("path"))]
+        if not match:
+            print(f"scorbotctl: {self.args.command}: no run directory {self.args.run!r} here or in the daemon's runs "
+                  "(see scorbotctl runs)", file=self.err)
+            return None
+        return Path(match[-1]["path"])
+
+    def export(self) -> int:
+        from daemon import telemetry
+        from research.export import ExportError, export
+
+        path = self.run_path()
+        if path is None:
+            return EXIT_USAGE
+        target = Path(self.args.out or f"{path.name}.{self.args.format}")
+        try:
+            run = telemetry.load_run(path)
+            written = export(run, target, self.args.format, overwrite=self.args.force)
+        except ExportError as exc:
+            print(f"scorbotctl: export: {exc}", file=self.err)
+            return EXIT_USAGE
+        except (ImportError, OSError, ValueError) as exc:        # ValueError: TelemetryError
+            print(f"scorbotctl: export: {exc}", file=self.err)
+            return EXIT_REFUSED
+        self.emit({"run_dir": str(path), "format": self.args.format, "file": str(written),
+                   "records": int(len(run.data["t_s"]))},
+                  f"{len(run.data['t_s'])} records of {path.name} written to {written}")
+        return EXIT_OK
+
     def report(self) -> int:
         from daemon import report, telemetry
 
-        path = Path(self.args.run)
-        if not path.is_dir():
-            runs = (self.client.request("runs").data or {}).get("runs", [])
-            match = [r for r in runs if self.args.run in (r.get("name"), r.get("path"))]
-            if not match:
-                print(f"scorbotctl: report: no run directory {self.args.run!r} here or in the daemon's runs "
-                      "(see scorbotctl runs)", file=self.err)
-                return EXIT_USAGE
-            path = Path(match[-1]["path"])
+        path = self.run_path()
+        if path is None:
+            return EXIT_USAGE
         try:
             run = telemetry.load_run(path)
             indices = telemetry.run_indices(run)
@@ -229,12 +267,24 @@ class Ctl:
             print(f"scorbotctl: report: {exc}", file=self.err)
             return EXIT_REFUSED
         text = format_comparison(indices, str(run.header.get("controller", "")))
+        data: dict[str, Any] = {"run_dir": str(path), "indices": indices.as_dict()}
         if self.args.out:
+            from daemon.report_index import publish_report, report_name
+
             controller = str(run.header.get("controller", "run"))
-            written = report.write_report(Path(self.args.out), {controller: _Recorded(run.data, indices)},
-                                          geometry=_run_geometry(run.header), title=path.name)
-            text += f"\n{len(written)} files written to {self.args.out}"
-        self.emit({"run_dir": str(path), "indices": indices.as_dict()}, text)
+            context = _run_context(run.header)
+            try:
+                folder, written = publish_report(
+                    Path(self.args.out), report_name([controller], realism=context.realism, seeds=context.seeds,
+                                                     plant=context.plant),
+                    {controller: _Recorded(run.data, indices)}, geometry=_run_geometry(run.header), title=path.name,
+                    command=self.command_line, context=context)
+            except (ImportError, OSError, ValueError) as exc:
+                print(f"scorbotctl: report: {exc}", file=self.err)
+                return EXIT_REFUSED
+            text += f"\n{len(written)} files written to {folder} (all reports: {folder.parent / 'index.html'})"
+            data["report_dir"] = str(folder)
+        self.emit(data, text)
         return EXIT_OK
 
     def simulate(self) -> int:
@@ -247,23 +297,134 @@ class Ctl:
         except (ConfigError, ValueError) as exc:
             print(f"scorbotctl: simulate: {exc}", file=self.err)
             return EXIT_USAGE
+        settings = simulation_settings(realism=self.args.realism, seed=self.args.seed)
         result = run_scenario(traj, self.args.controller, arm=cfg.arm, controllers=cfg.controllers,
                               seed=self.args.seed, realism=self.args.realism,
-                              run_root=Path(self.args.report) / "runs" if self.args.report else None)
+                              run_root=Path(self.args.report) / "runs" if self.args.report else None,
+                              config_snapshot={**cfg.snapshot(), "simulate": settings})
+        folder = None
         if self.args.report:
-            from daemon import report
+            from daemon.report import ReportContext
+            from daemon.report_index import publish_report, report_name
 
-            report.write_report(Path(self.args.report), {self.args.controller: result},
-                                geometry=cfg.arm.geometry, title=f"simulated {self.args.scenario}")
+            context = ReportContext(realism=self.args.realism, seeds=(self.args.seed,))
+            try:
+                folder, _ = publish_report(
+                    Path(self.args.report), report_name([self.args.controller], realism=self.args.realism,
+                                                        seeds=(self.args.seed,)),
+                    {self.args.controller: result}, geometry=cfg.arm.geometry,
+                    title=f"simulated {self.args.scenario}", command=self.command_line, context=context)
+            except (ImportError, OSError, ValueError) as exc:
+                print(f"scorbotctl: simulate: {exc}", file=self.err)
+                return EXIT_REFUSED
         if self.args.json:
-            print(json.dumps({"scenario": self.args.scenario, "controller": self.args.controller,
-                              "seed": self.args.seed, "steps": result.steps, "sim_time_s": result.sim_time_s,
-                              "wall_s": result.wall_s, "metrics": cli_format.metrics_json(result.indices)}),
-                  file=self.out)
+            doc = {"scenario": self.args.scenario, "controller": self.args.controller, "seed": self.args.seed,
+                   "steps": result.steps, "sim_time_s": result.sim_time_s, "wall_s": result.wall_s,
+                   "metrics": cli_format.metrics_json(result.indices)}
+            print(json.dumps({**doc, "report_dir": str(folder)} if folder else doc), file=self.out)
         else:
             print(f"simulated {self.args.scenario} with {self.args.controller}: {result.steps} steps, "
                   f"{result.sim_time_s:.2f} s simulated in {result.wall_s:.2f} s", file=self.out)
             print(format_comparison(result.indices, self.args.controller), file=self.out)
+            if folder:
+                print(f"report in {folder} (all reports: {folder.parent / 'index.html'})", file=self.out)
+        return EXIT_OK
+
+    def compare(self) -> int:
+        from config.loader import load_service_config, load_trajectory
+        from daemon.simulate import ScenarioError
+        from research.compare import CompareUsageError, parse_controllers, parse_seeds, run_comparison
+
+        try:
+            names = parse_controllers(self.args.controllers)
+            seeds = parse_seeds(self.args.seeds)
+            cfg = load_service_config(self.args.config)
+            traj = load_trajectory(self.args.scenario, arm=cfg.arm)
+        except (CompareUsageError, ConfigError, ValueError) as exc:
+            print(f"scorbotctl: compare: {exc}", file=self.err)
+            return EXIT_USAGE
+        tty = self.err.isatty()
+
+        def progress(done: int, total: int, label: str) -> None:
+            print(("\r" if tty else "") + cli_format.progress_bar(done / total, f"compare {done}/{total} {label:<14}"),
+                  end="" if tty and done < total else "\n", file=self.err, flush=True)
+
+        try:
+            comparison = run_comparison(traj, names, seeds, arm=cfg.arm, controllers_config=cfg.controllers,
+                                        realism=self.args.realism, progress=progress)
+        except ScenarioError as exc:
+            print(f"scorbotctl: compare: {exc}", file=self.err)
+            return EXIT_REFUSED
+        folder = None
+        if self.args.report:
+            from daemon.report import ReportContext
+            from daemon.report_index import publish_report, report_name
+
+            context = ReportContext(realism=self.args.realism, seeds=seeds)
+            try:
+                folder, _ = publish_report(
+                    Path(self.args.report), report_name(names, realism=self.args.realism, seeds=seeds),
+                    comparison.first_runs, geometry=cfg.arm.geometry, title=f"compared on {self.args.scenario}",
+                    command=self.command_line, context=context, seed_indices=comparison.summaries,
+                    extra={"settings": {"scenario": self.args.scenario, "controllers": list(names),
+                                        "seeds": list(seeds), "realism": self.args.realism}})
+            except (ImportError, OSError, ValueError) as exc:
+                print(f"scorbotctl: compare: {exc}", file=self.err)
+                return EXIT_REFUSED
+        from daemon.report_tables import indices_markdown, write_indices_json
+
+        doc = {"scenario": self.args.scenario, "controllers": list(names), "seeds": list(seeds),
+               "realism": self.args.realism, "wall_s": comparison.wall_s,
+               "report_dir": str(folder) if folder else None,
+               "indices": {n: {"median": s.median().as_dict(), "min": s.minimum().as_dict(),
+                               "max": s.maximum().as_dict(),
+                               "seeds": {str(k): qi.as_dict() for k, qi in zip(s.seeds, s.per_seed)}}
+                           for n, s in comparison.summaries.items()}}
+        text = indices_markdown(comparison.summaries, title=f"{', '.join(names)} on {self.args.scenario}, "
+                                f"{'realism' if self.args.realism else 'nominal'}, {len(seeds)} seed(s)")
+        if folder:
+            text += f"\nreport in {folder} (all reports: {folder.parent / 'index.html'})"
+        self.emit(doc, text)
+        return EXIT_OK
+
+
+    def sweep(self) -> int:
+        from research.sweep import SweepError, run_sweep
+        from research.sweep_spec import load_spec
+
+        try:
+            spec = load_spec(self.args.spec)
+        except ConfigError as exc:
+            print(f"scorbotctl: sweep: {exc}", file=self.err)
+            return EXIT_USAGE
+        tty = self.err.isatty()
+        shown = [-1.0]
+
+        def progress(done: int, total: int, failed: int) -> None:
+            fraction = done / total if total else 1.0
+            if tty or fraction >= shown[0] + 0.1 or done == total:      # a log gets a line per 10 %
+                label = f"sweep {done}/{total}" + (f" ({failed} failed)" if failed else "")
+                print(("\r" if tty else "") + cli_format.progress_bar(fraction, label),
+                      end="" if tty and done < total else "\n", file=self.err, flush=True)
+                shown[0] = fraction
+
+        out = Path(self.args.out)
+        try:
+            outcome = run_sweep(spec, out, workers=self.args.workers, scheduler=self.args.scheduler,
+                                progress=progress, command=self.command_line)
+        except (SweepError, ImportError, OSError) as exc:
+            print(f"\nscorbotctl: sweep: {exc}", file=self.err)
+            return EXIT_USAGE if isinstance(exc, SweepError) else EXIT_REFUSED
+        except KeyboardInterrupt:
+            print(f"\nscorbotctl: sweep interrupted; the finished points are in {out}: run the same command "
+                  "again to resume", file=self.err)
+            return EXIT_REFUSED
+        doc = {"out": str(out), "points": outcome.total, "skipped": outcome.skipped, "ran": outcome.ran,
+               "failed": outcome.failed, "wall_s": outcome.wall_s, "figures": [str(f) for f in outcome.figures]}
+        text = (f"sweep {spec.source}: {outcome.total} points, {outcome.skipped} already done, {outcome.ran} run now"
+                f" ({outcome.failed} failed) in {outcome.wall_s:.1f} s; results in {out}/points.parquet and "
+                f"points.csv" + (f", {len(outcome.figures)} summary figure(s)" if outcome.figures else ""))
+        self.emit(doc, text)
         return EXIT_OK
 
 
@@ -273,6 +434,24 @@ class _Recorded:
 
     data: Any
     indices: Any
+
+
+def simulation_settings(*, realism: bool, seed: int, plant: str | None = None) -> dict[str, Any]:
+    """What an offline run records in its header beside the config (``config.simulate``), so that
+    ``scorbotctl report`` can title its figures."""
+    return {"realism": realism, "seed": seed, "plant": plant}
+
+
+def _run_context(header: dict[str, Any]) -> Any:
+    """The report titles' context of a recorded run: realism and plant if the run recorded them
+    (offline runs do), and its seed."""
+    from daemon.report import ReportContext
+
+    sim = (header.get("config") or {}).get("simulate") or {}
+    realism = sim.get("realism") if isinstance(sim.get("realism"), bool) else None
+    plant = sim.get("plant") if isinstance(sim.get("plant"), str) else None
+    seed = header.get("seed")
+    return ReportContext(realism=realism, seeds=(seed,) if isinstance(seed, int) else (), plant=plant)
 
 
 def _run_geometry(header: dict[str, Any]) -> Geometry:
@@ -339,23 +518,44 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--realism", action="store_true", help="sensor noise, estimated velocity, delay, wrong model")
     sim.add_argument("--report", help="folder for the run and its figures")
     sim.add_argument("--config", help="deployment file for the arm and controllers (default: loopback)")
+    cmp_ = sub.add_parser("compare", parents=[common], help="several controllers over seeds, one report (offline)")
+    cmp_.add_argument("--scenario", default="paper", help="a shipped trajectory name or a YAML file")
+    cmp_.add_argument("--controllers", default="pd,mnn,dhp", help="comma list (default pd,mnn,dhp)")
+    cmp_.add_argument("--seeds", default="0", help="N, A-B or a comma list (default 0); Figs. 15-16 show "
+                                                   "the median and the range")
+    cmp_.add_argument("--realism", action="store_true", help="sensor noise, estimated velocity, delay, wrong model")
+    cmp_.add_argument("--report", help="folder for the report (a new subfolder per report, and index.html)")
+    cmp_.add_argument("--config", help="deployment file for the arm and controllers (default: loopback)")
+    exp = sub.add_parser("export", parents=[common], help="a run's telemetry as MCAP (Foxglove) or CSV")
+    exp.add_argument("run", help="a run directory, or a run's name from scorbotctl runs")
+    exp.add_argument("--format", choices=("mcap", "csv"), default="mcap")
+    exp.add_argument("--out", help="file to write (default RUN-NAME.mcap or .csv here)")
+    exp.add_argument("--force", action="store_true", help="replace the file if it exists")
+    swp = sub.add_parser("sweep", parents=[common], help="a parameter sweep on dask (offline; resumable)")
+    swp.add_argument("spec", help="sweep spec YAML (see config/sweeps/ and docs/controllers.md)")
+    swp.add_argument("--out", required=True, help="folder for points.parquet, points.csv and the figures")
+    swp.add_argument("--workers", type=int, default=2,
+                     help="worker processes of the local cluster (default 2; 0: run in this process)")
+    swp.add_argument("--scheduler", help="use a running dask scheduler, tcp://HOST:PORT, instead")
     return p
 
 
 COMMANDS: dict[str, Callable[[Ctl], int]] = {
     "status": Ctl.status, "start": Ctl.simple, "stop": Ctl.simple, "reset": Ctl.simple, "estop": Ctl.simple,
     "home": Ctl.simple, "run": Ctl.run, "watch": Ctl.watch, "runs": Ctl.runs, "report": Ctl.report,
-    "simulate": Ctl.simulate,
+    "simulate": Ctl.simulate, "compare": Ctl.compare,
+    "sweep": Ctl.sweep, "export": Ctl.export,
 }
 
 
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: TextIO | None = None) -> int:
     out, err = out or sys.stdout, err or sys.stderr
+    argv = list(sys.argv[1:] if argv is None else argv)
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:                 # argparse has printed the usage error
         return EXIT_OK if exc.code == 0 else EXIT_USAGE
-    ctl = Ctl(args, out, err)
+    ctl = Ctl(args, out, err, argv)
     try:
         return COMMANDS[args.command](ctl)
     except DaemonUnreachable as exc:

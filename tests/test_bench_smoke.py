@@ -20,6 +20,8 @@ CASES = {
     "controller_step.py": (["--steps", "5000"], lambda d: d["controllers"]["dhp"]["step_p50_us"]),
     "driver_rtt.py": (["--cycles", "2000"], lambda d: d["drivers"]["loopback"]),
     "loop_realtime.py": (["--seconds", "0.3"], lambda d: d["period_s"]),
+    "sweep_throughput.py": (["--points", "1", "--workers", "1"],
+                            lambda d: d["ratio"]),
 }
 
 

@@ -145,8 +145,10 @@ def test_start_run_wait_runs_report_stop(daemon: Daemon, short_file: Path, tmp_p
     [run] = [r for r in json.loads(out)["data"]["runs"] if r["controller"] == "pd"]
     code, out, err = ctl(daemon, "report", run["name"], "--out", str(tmp_path / "fig"))
     assert code == 0, err
-    assert "e_max" in out and (tmp_path / "fig" / "indices.csv").exists()
-    assert any(p.suffix == ".png" for p in (tmp_path / "fig").iterdir())
+    [folder] = [p for p in (tmp_path / "fig").iterdir() if p.is_dir()]   # one report, its own subfolder
+    assert "e_max" in out and (folder / "indices.csv").exists() and (tmp_path / "fig" / "index.html").exists()
+    assert folder.name == "pd-seed0" and f"report {run['name']} --out" in (tmp_path / "fig" / "index.html").read_text()
+    assert any(p.suffix == ".png" for p in folder.iterdir())
     code, out, _ = ctl(daemon, "stop")
     assert code == 0
     daemon.wait_until(lambda: daemon.status()["state"] == "DISABLED", "DISABLED after stop")

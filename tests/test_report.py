@@ -70,8 +70,9 @@ def test_every_figure_and_table_is_written(written):
             assert f"{ctrl}-{fig}.png" in names
     assert "dhp-fig11-weights.png" in names and "mnn-fig11-weights.png" in names
     assert "pd-fig11-weights.png" not in names  # PD has no weights
-    assert {"fig15-joint-errors.png", "fig16-filtered-errors.png", "indices.csv", "indices.json"} <= names
-    assert len(paths) == len(names) == 3 * 4 + 2 + 4
+    assert {"fig15-joint-errors.png", "fig16-filtered-errors.png", "indices.csv", "indices.json",
+            "indices.md"} <= names
+    assert len(paths) == len(names) == 3 * 4 + 2 + 5
     assert sorted(p.name for p in out.iterdir()) == sorted(names)
 
 
@@ -83,7 +84,7 @@ def test_figures_are_valid_non_trivial_pngs(written):
         head = p.read_bytes()[:24]
         assert head[:8] == PNG_MAGIC, p.name
         width, height = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
-        assert width >= 800 and height >= 300, p.name
+        assert width >= 1600 and height >= 600, p.name         # 200 dpi
         assert p.stat().st_size > 20_000, p.name
 
 
@@ -99,6 +100,7 @@ def test_csv_numbers_equal_the_inputs(written, runs):
         assert float(row["table1"]) == getattr(TABLE1[ctrl], index)[j]
         assert float(row["ratio"]) == pytest.approx(ours / getattr(TABLE1[ctrl], index)[j], rel=1e-15)
         assert row["unit"] == ("rad" if index.startswith("e") else "rad/s")
+        assert float(row["min"]) == float(row["max"]) == ours and row["seeds"] == "1"  # one seed
     assert [r["controller"] for r in rows[::12]] == ["pd", "mnn", "dhp"]  # the article's order
 
 
@@ -157,3 +159,82 @@ def test_importing_the_report_module_does_not_import_matplotlib():
 def test_index_rows_cover_every_index_and_joint(runs):
     rows = report.index_rows({"dhp": runs["dhp"].indices})
     assert [(r["index"], r["joint"]) for r in rows] == [(i, j) for i in INDEX_NAMES for j in (1, 2, 3)]
+
+
+# ------------------------------------------------------------------------------ seeds, folders, index.html
+
+def summary_of(seed_runs: dict[int, FakeRun]) -> report.IndexSummary:
+    return report.IndexSummary(tuple(seed_runs), tuple(r.indices for r in seed_runs.values()))
+
+
+def test_seed_spread_is_the_median_and_range_of_the_seeds(tmp_path, runs):
+    seeds = {s: synthetic_run(10 + s, 0, n=200, scale=0.01 * (1 + s)) for s in (0, 1, 2)}
+    summaries = {"pd": summary_of(seeds)}
+    stack = np.stack([r.indices.values() for r in seeds.values()])
+    rows = list(csv.DictReader(report.write_indices_csv(tmp_path / "i.csv", summaries).open()))
+    for row in rows:
+        i, j = INDEX_NAMES.index(row["index"]), int(row["joint"]) - 1
+        assert float(row["ours"]) == np.median(stack[:, i, j])
+        assert float(row["min"]) == stack[:, i, j].min() and float(row["max"]) == stack[:, i, j].max()
+        assert row["seeds"] == "3"
+    doc = json.loads(report.write_indices_json(tmp_path / "i.json", summaries).read_text())
+    for s, run in seeds.items():
+        assert QualityIndices.from_dict(doc["controllers"]["pd"]["seeds"][str(s)]) == run.indices
+    from daemon.report_tables import write_indices_markdown
+
+    md = write_indices_markdown(tmp_path / "i.md", summaries).read_text()
+    assert "median of 3 seeds" in md and f"{np.median(stack[:, 0, 0]):.4g} [{stack[:, 0, 0].min():.4g}," in md
+
+
+def test_context_names_realism_plant_and_seeds():
+    ctx = report.ReportContext(realism=True, seeds=(0, 1, 2, 3), plant="heavy")
+    assert ctx.describe() == "realism, plant heavy, seed 0"
+    assert ctx.describe(all_seeds=True) == "realism, plant heavy, seeds 0-3"
+    assert report.ReportContext(realism=False, seeds=(4, 7)).describe(all_seeds=True) == "nominal, seeds 4, 7"
+    assert report.ReportContext().describe() == ""
+
+
+def test_a_second_report_into_the_same_folder_keeps_the_first(tmp_path):
+    from daemon.report_index import publish_report
+
+    one, two = synthetic_run(20, 0, n=120), synthetic_run(21, 0, n=120, scale=0.03)
+    first, _ = publish_report(tmp_path, "dhp-nominal-seed0", {"dhp": one}, geometry=GEOM,
+                              title="one", command="scorbotctl simulate --controller dhp --report X")
+    before = {p.name: p.read_bytes() for p in first.iterdir()}
+    second, _ = publish_report(tmp_path, "dhp-nominal-seed0", {"dhp": two}, geometry=GEOM,
+                               title="two", command="scorbotctl report R --out X")
+    assert second != first and second.name == "dhp-nominal-seed0-2"
+    assert {p.name: p.read_bytes() for p in first.iterdir()} == before  # Figs 15-16, indices.csv untouched
+    assert (second / "indices.csv").read_bytes() != before["indices.csv"]
+    page = (tmp_path / "index.html").read_text()
+    for folder in (first, second):
+        for f in json.loads((folder / "report.json").read_text())["files"]:
+            if f.endswith(".png"):
+                assert f'src="{folder.name}/{f}"' in page
+    assert "scorbotctl simulate --controller dhp --report X" in page and "scorbotctl report R --out X" in page
+    assert page.index("one") < page.index("two")             # oldest first
+
+
+def test_a_failed_report_leaves_no_half_folder(tmp_path):
+    from daemon.report_index import publish_report
+
+    good = synthetic_run(8, 0, n=50)
+    idle = FakeRun({**good.data, "phase": np.zeros_like(good.data["phase"])}, good.indices)
+    with pytest.raises(ValueError, match="no records with phase == 2"):
+        publish_report(tmp_path, "x", {"pd": idle}, geometry=GEOM, title="t", command="c")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_report_names_are_safe_and_say_what_they_hold():
+    from daemon.report_index import report_name
+
+    assert report_name(["pd", "mnn", "dhp"], realism=True, seeds=range(10)) == "pd-mnn-dhp-realism-seeds0-9"
+    assert report_name(["dhp"], realism=False, seeds=[3], plant="a/b c") == "dhp-nominal-plant-a_b_c-seed3"
+    assert report_name(["dhp"], realism=None, seeds=[1, 5]) == "dhp-seeds1_5"
+
+
+def test_running_mean_keeps_length_and_averages():
+    v = np.array([[0.0], [3.0], [0.0], [3.0]])
+    out = report.running_mean(v, 2)
+    assert out.shape == v.shape and np.allclose(out[1:, 0], 1.5)
+    assert np.array_equal(report.running_mean(v, 1), v)
