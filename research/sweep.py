@@ -26,7 +26,8 @@ import math
 import os
 import re
 import time
-from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextlib import closing
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -129,8 +130,10 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, workers: int = 2, scheduler: st
         progress(skipped, total, 0)
     tasks = [PointTask(pt, spec.trajectory, spec.scenario, spec.arm) for pt in todo]
     try:
-        with _Journal(out_dir / CSV_NAME, columns) as journal:
-            for row in _execute(tasks, workers=workers, scheduler=scheduler):
+        # closing(): on an interruption the generator's finally (cancel, close the cluster) runs now
+        with _Journal(out_dir / CSV_NAME, columns) as journal, closing(_execute(tasks, workers=workers,
+                                                                                scheduler=scheduler)) as results:
+            for row in results:
                 journal.write(row)
                 rows.append(row)
                 failed += row["error"] is not None
@@ -319,6 +322,3 @@ def _write_meta(out_dir: Path, spec: SweepSpec, command: str, started: str, tota
            "last_wall_s": wall_s if math.isfinite(wall_s) else None}
     (out_dir / META_NAME).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
 
-
-def rows_by_id(rows: Iterable[Mapping[str, Any]]) -> dict[str, Mapping[str, Any]]:
-    return {str(r["point_id"]): r for r in rows}

@@ -55,7 +55,8 @@ class Point:
     Attributes:
         settings: key -> value, the point's own description (``controller``, ``realism``,
             ``seed`` and every swept key), JSON-serialisable.
-        point_id: a digest of the scenario and the settings: the same point in a resumed sweep.
+        point_id: a digest of everything the run depends on (trajectory, arm, configs, seed):
+            the same point in a resumed sweep.
         controller, seed, realism: what run_scenario needs beside the configs.
         controllers, loop: the built config objects (ControllersConfig, LoopConfig).
     """
@@ -146,7 +147,7 @@ def parse_spec(data: Any, *, source: str = "<sweep spec>", base_dir: Path | None
             for seed in seeds:
                 settings = {**base, **entry, **dict(combo)}
                 where = f"{source} (point {len(points) + 1}: {_short(settings)}, seed {seed})"
-                point = _point(settings, seed, scenario, plain_controllers, plain_loop, cfg, where)
+                point = _point(settings, seed, trajectory, plain_controllers, plain_loop, cfg, where)
                 if point.point_id in seen:
                     raise ConfigError(source, "points", _short(settings), f"point {len(points) + 1} repeats an "
                                       "earlier one (same settings and seed)")
@@ -241,7 +242,7 @@ def _nest(flat: Mapping[str, Any], prefix: str) -> dict[str, Any]:
     return tree
 
 
-def _point(settings: dict[str, Any], seed: int, scenario: str, plain_controllers: Mapping[str, Any],
+def _point(settings: dict[str, Any], seed: int, trajectory: Mapping[str, Any], plain_controllers: Mapping[str, Any],
            plain_loop: Mapping[str, Any], cfg: Any, where: str) -> Point:
     from controller.factory import CONTROLLER_NAMES, ControllersConfig
     from daemon.loop import LoopConfig
@@ -256,6 +257,10 @@ def _point(settings: dict[str, Any], seed: int, scenario: str, plain_controllers
                         key="controllers")
     loop = replace(build(LoopConfig, merge(plain_loop, _nest(settings, "loop.")), source=where, key="loop"), seed=seed)
     described = {"controller": controller, "realism": realism, **settings, "seed": seed}
-    digest = hashlib.sha1(json.dumps({"scenario": scenario, **described}, sort_keys=True,
-                                     default=str).encode()).hexdigest()[:16]
+    # The digest covers what the run depends on, not how the spec spelled it: the trajectory's
+    # content, the arm, and the complete configs.  A resumed sweep whose trajectory or shipped
+    # defaults changed reruns its points instead of keeping rows that no longer apply.
+    effective = {"trajectory": trajectory, "arm": to_plain(cfg.arm), "controller": controller, "seed": seed,
+                 "realism": realism, "controllers": to_plain(controllers), "loop": to_plain(loop)}
+    digest = hashlib.sha1(json.dumps(effective, sort_keys=True, default=str).encode()).hexdigest()[:16]
     return Point(described, digest, controller, seed, realism, controllers, loop)

@@ -11,20 +11,9 @@ import pytest
 from controller.indices import QualityIndices
 from daemon import cli
 from research.compare import CompareUsageError, parse_controllers, parse_seeds
+from support.hop import write_hop
 
 pytestmark = pytest.mark.slow
-#: A 1.5 s hop from the paper's start pose: the loop, the learners and the report in seconds.
-HOP = """\
-format: 1
-name: hop
-points: {S: [0.0, 0.4, -0.9], G: [0.2, 0.5, -1.0]}
-start: S
-cycle:
-  - {hold_s: 0.2}
-  - {move_to: G, duration_s: 1.0}
-  - {hold_s: 0.3}
-load: [{from_s: 0.5, to_s: 1.0}]
-"""
 
 
 def run_cli(*argv: str) -> tuple[int, str, str]:
@@ -34,9 +23,7 @@ def run_cli(*argv: str) -> tuple[int, str, str]:
 
 @pytest.fixture(scope="module")
 def hop(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    path = tmp_path_factory.mktemp("traj") / "hop.yaml"
-    path.write_text(HOP)
-    return path
+    return write_hop(tmp_path_factory.mktemp("traj"))
 
 
 @pytest.fixture(scope="module")

@@ -14,17 +14,8 @@ from daemon import cli
 from research.sweep import (CSV_NAME, INDEX_COLUMNS, PARQUET_NAME, PointTask, SweepError, columns_of, read_rows,
                             run_point, run_sweep)
 from research.sweep_spec import load_spec, parse_spec
+from support.hop import write_hop
 
-HOP = """\
-format: 1
-name: hop
-points: {S: [0.0, 0.4, -0.9], G: [0.2, 0.5, -1.0]}
-start: S
-cycle:
-  - {hold_s: 0.2}
-  - {move_to: G, duration_s: 0.8}
-  - {hold_s: 0.2}
-"""
 #: 6 points: PD and DHP on two seeds, and DHP with a weight bound it breaks at once (fails).
 SPEC = """\
 format: 1
@@ -40,7 +31,7 @@ points:
 
 @pytest.fixture()
 def spec_file(tmp_path: Path) -> Path:
-    (tmp_path / "hop.yaml").write_text(HOP)
+    write_hop(tmp_path)
     path = tmp_path / "spec.yaml"
     path.write_text(SPEC)
     return path
@@ -71,14 +62,14 @@ def test_the_spec_expands_to_points_with_their_configs(spec_file):
     ({"points": [{"controller": "pd"}, {"controller": "pd"}]}, "repeats an earlier one"),
 ])
 def test_a_bad_spec_is_an_error_before_anything_runs(tmp_path, change, match):
-    (tmp_path / "hop.yaml").write_text(HOP)
+    write_hop(tmp_path)
     data = {"format": 1, "scenario": "hop.yaml", "seeds": [0], **change}
     with pytest.raises(ConfigError, match=match):
         parse_spec(data, source=str(tmp_path / "s.yaml"), base_dir=tmp_path)
 
 
 def test_the_cli_refuses_a_bad_spec_with_exit_2_and_runs_nothing(tmp_path):
-    (tmp_path / "hop.yaml").write_text(HOP)
+    write_hop(tmp_path)
     bad = tmp_path / "bad.yaml"
     bad.write_text("scenario: hop.yaml\ngrid: {controllers.mnn.learning_rate_output: [8, -1]}\n")
     out, err = io.StringIO(), io.StringIO()
