@@ -26,7 +26,9 @@ import math
 import os
 import re
 import time
-from contextlib import closing
+import signal
+import threading
+from contextlib import closing, contextmanager
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -167,8 +169,9 @@ def _execute(tasks: Sequence[PointTask], *, workers: int, scheduler: str | None)
         if scheduler is None:
             # Worker processes, one thread each (the scenario holds the GIL), on loopback, no
             # dashboard (no extra port, no bokeh); the workers' logs stay quiet unless they fail.
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address=None, silence_logs=40)
+            with _sigint_ignored_by_children():
+                cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=None, silence_logs=40)
             client = Client(cluster)
         else:
             try:
@@ -193,6 +196,21 @@ def _execute(tasks: Sequence[PointTask], *, workers: int, scheduler: str | None)
     finally:
         if cluster is not None:
             cluster.close()
+
+
+@contextmanager
+def _sigint_ignored_by_children() -> Iterator[None]:
+    """SIGINT ignored while the worker processes are spawned (they inherit it): Ctrl-C reaches the
+    whole process group, and only this process should act on it (cancel, close the cluster, keep
+    the rows), not every worker with a traceback of its own."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _failed_row(task: PointTask, error: str) -> dict[str, Any]:

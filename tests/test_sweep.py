@@ -151,3 +151,36 @@ def test_another_specs_folder_and_a_bad_scheduler_are_refused(spec_file, tmp_pat
         run_sweep(spec, tmp_path / "b", scheduler="localhost:8786")
     with pytest.raises(SweepError, match="no dask scheduler answers at tcp://127.0.0.1:9"):
         run_sweep(spec, tmp_path / "c", scheduler="tcp://127.0.0.1:9")     # loopback, nothing listens
+
+
+@pytest.mark.slow
+def test_ctrl_c_keeps_the_rows_says_how_to_resume_and_prints_no_traceback(tmp_path):
+    """A real SIGINT to the whole process group (as a terminal's Ctrl-C): the workers ignore it,
+    scorbotctl cancels, closes the cluster, keeps the finished rows and exits 1."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    write_hop(tmp_path)
+    spec = tmp_path / "many.yaml"
+    spec.write_text("scenario: hop.yaml\nseeds: 0-19\nbase: {controller: pd}\n")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "daemon.cli", "sweep", str(spec), "--out", str(out),
+                             "--workers", "1"], cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    csv_path = out / CSV_NAME
+    deadline = time.monotonic() + 600
+    while time.monotonic() < deadline and proc.poll() is None:
+        if csv_path.exists() and len(csv_path.read_text().splitlines()) >= 2:      # header + one point
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=300)
+    assert proc.returncode == 1, err
+    assert "sweep interrupted" in err and "run the same command again to resume" in err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    kept = len(csv_path.read_text().splitlines()) - 1
+    assert 1 <= kept < 20
