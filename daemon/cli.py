@@ -224,6 +224,9 @@ class Ctl:
         path = Path(self.args.run)
         if path.is_dir():
             return path
+        if os.sep in self.args.run or path.exists():      # a path, not a run's name: no daemon to ask
+            print(f"scorbotctl: {self.args.command}: {self.args.run!r} is not a run directory", file=self.err)
+            return None
         runs = (self.client.request("runs").data or {}).get("runs", [])
         match = [r for r in runs if self.args.run in (r.get("name"), r.get("path"))]
         if not match:

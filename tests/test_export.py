@@ -133,3 +133,9 @@ def test_the_channel_groups_name_real_telemetry_fields():
 
     grouped = [f for fields in CHANNEL_GROUPS.values() for f in fields]
     assert len(grouped) == len(set(grouped)) and set(grouped) | {"t_s"} == set(FIELDS)
+
+
+def test_a_path_that_is_not_a_run_directory_is_named_without_asking_a_daemon(tmp_path):
+    err = io.StringIO()
+    assert cli.main(["export", str(tmp_path / "nope"), "--socket", str(tmp_path / "no.sock")], io.StringIO(), err) == 2
+    assert "is not a run directory" in err.getvalue() and "scorbotd" not in err.getvalue()
