@@ -446,7 +446,6 @@ def _fig_indices(figure_cls: type, summaries: Mapping[str, IndexSummary], names:
     beside its Table 1 value (hatched); every bar carries its value."""
     series: list[tuple[str, np.ndarray, np.ndarray | None, str, str]] = []
     for ctrl, s in summaries.items():
-        col = {n: i for i, n in enumerate(("e_max", "e_rmse", "s_max", "s_rmse"))}
         stack = s.stack()
         series.append((f"{ctrl.upper()} ours" + (f" ({len(s.seeds)} seeds)" if len(s.seeds) > 1 else ""),
                        np.median(stack, axis=0), stack if len(s.seeds) > 1 else None, ctrl, ""))

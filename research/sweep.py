@@ -83,7 +83,7 @@ def run_point(task: PointTask) -> dict[str, Any]:
     try:
         traj = trajectory_from_mapping(task.trajectory, source=task.scenario, arm=task.arm)
         result = run_scenario(traj, pt.controller, arm=task.arm, controllers=pt.controllers, seed=pt.seed,
-                              realism=pt.realism, loop=pt.loop)
+                              realism=pt.realism, loop=pt.loop, plant=pt.plant)
         values = result.indices.values()
         row.update({col: float(values[i // 3, i % 3]) for i, col in enumerate(INDEX_COLUMNS)})
         row["error"] = None

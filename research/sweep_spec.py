@@ -18,6 +18,8 @@ A point is ``base`` + one ``points`` entry + one grid combination + one seed.  T
 may set (docs/controllers.md "Sweeps"):
 
 - ``controller``: ``pd``, ``mnn`` or ``dhp`` (default ``dhp``); ``realism``: true / false;
+- ``plant``: the simulated arm's plant, a name of ``controller.plants.PLANT_NAMES`` (default: the
+  deployment's loopback ``sim.plant``, else nominal); the controllers keep their model;
 - ``controllers.<name>.<key>...``: any key of ``config/controllers/<name>.yaml``;
 - ``loop.<key>``: any key of the deployment's ``loop`` section except ``seed`` (use ``seeds``).
 
@@ -40,7 +42,7 @@ from config.files import read_yaml
 from config.schema import ConfigError, build, merge, to_plain
 
 #: Setting keys that are not config-file keys; every other key starts with one of SECTIONS.
-PLAIN_KEYS = ("controller", "realism")
+PLAIN_KEYS = ("controller", "realism", "plant")
 SECTIONS = ("controllers.", "loop.")
 TOP_KEYS = ("format", "description", "scenario", "config", "seeds", "base", "grid", "points")
 #: The most points one spec may expand to (each is a whole scenario run).
@@ -59,6 +61,7 @@ class Point:
             the same point in a resumed sweep.
         controller, seed, realism: what run_scenario needs beside the configs.
         controllers, loop: the built config objects (ControllersConfig, LoopConfig).
+        plant: the simulated arm's plant (controller.plants.PlantOptions).
     """
 
     settings: dict[str, Any]
@@ -68,6 +71,7 @@ class Point:
     realism: bool
     controllers: Any
     loop: Any
+    plant: Any = None
 
 
 @dataclass(frozen=True)
@@ -217,7 +221,7 @@ def _settings(value: Any, source: str, key: str) -> dict[str, Any]:
     out = {}
     for k, v in value.items():
         if not isinstance(k, str) or not (k in PLAIN_KEYS or k.startswith(SECTIONS)):
-            raise ConfigError(source, f"{key}.{k}", v, "a setting key: controller, realism, "
+            raise ConfigError(source, f"{key}.{k}", v, "a setting key: controller, realism, plant, "
                               "controllers.<pd|mnn|dhp|hold>.<key> or loop.<key> (docs/controllers.md, Sweeps)")
         if k == "loop.seed":
             raise ConfigError(source, f"{key}.{k}", v, "not a swept key: give the seeds under 'seeds'")
@@ -253,14 +257,22 @@ def _point(settings: dict[str, Any], seed: int, trajectory: Mapping[str, Any], p
     realism = settings.get("realism", False)
     if not isinstance(realism, bool):
         raise ConfigError(where, "realism", realism, "true or false")
+    from controller.plants import PLANT_NAMES
+    from daemon.simulate import deployment_plant
+
+    plant_name = settings.get("plant")
+    if plant_name is not None and plant_name not in PLANT_NAMES:
+        raise ConfigError(where, "plant", plant_name, f"one of {', '.join(PLANT_NAMES)}")
+    plant = deployment_plant(cfg.driver, cfg.driver_options, plant_name)
     controllers = build(ControllersConfig, merge(plain_controllers, _nest(settings, "controllers.")), source=where,
                         key="controllers")
     loop = replace(build(LoopConfig, merge(plain_loop, _nest(settings, "loop.")), source=where, key="loop"), seed=seed)
-    described = {"controller": controller, "realism": realism, **settings, "seed": seed}
+    described = {"controller": controller, "realism": realism, "plant": plant.name, **settings, "seed": seed}
     # The digest covers what the run depends on, not how the spec spelled it: the trajectory's
     # content, the arm, and the complete configs.  A resumed sweep whose trajectory or shipped
     # defaults changed reruns its points instead of keeping rows that no longer apply.
     effective = {"trajectory": trajectory, "arm": to_plain(cfg.arm), "controller": controller, "seed": seed,
-                 "realism": realism, "controllers": to_plain(controllers), "loop": to_plain(loop)}
+                 "realism": realism, "plant": to_plain(plant), "controllers": to_plain(controllers),
+                 "loop": to_plain(loop)}
     digest = hashlib.sha1(json.dumps(effective, sort_keys=True, default=str).encode()).hexdigest()[:16]
-    return Point(described, digest, controller, seed, realism, controllers, loop)
+    return Point(described, digest, controller, seed, realism, controllers, loop, plant)

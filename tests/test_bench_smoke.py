@@ -22,6 +22,7 @@ CASES = {
     "loop_realtime.py": (["--seconds", "0.3"], lambda d: d["period_s"]),
     "sweep_throughput.py": (["--points", "1", "--workers", "1"],
                             lambda d: d["ratio"]),
+    "plant_seeds.py": (["--fit"], lambda d: d["torque_per_u_n_m"]),
 }
 
 

@@ -92,6 +92,21 @@ def test_a_second_compare_into_the_same_folder_keeps_the_first(compared, hop):
     assert first.name in page and second.name in page
 
 
+def test_compare_on_another_plant_equals_simulate_on_it(hop, tmp_path):
+    code, text, err = run_cli("compare", "--scenario", str(hop), "--controllers", "mnn", "--plant", "h1",
+                              "--report", str(tmp_path), "--json")
+    assert code == 0, err
+    doc = json.loads(text)
+    assert doc["plant"] == "h1" and Path(doc["report_dir"]).name == "mnn-nominal-plant-h1-seed0"
+    code, sim_text, err = run_cli("simulate", "--scenario", str(hop), "--controller", "mnn", "--plant", "h1", "--json")
+    assert code == 0, err
+    assert QualityIndices.from_dict(doc["indices"]["mnn"]["seeds"]["0"]) == \
+        QualityIndices.from_dict(json.loads(sim_text)["metrics"])
+    assert "plant h1" in (Path(doc["report_dir"]) / "indices.md").read_text()
+    code, _, err = run_cli("compare", "--plant", "moon")
+    assert code == 2 and "moon" in err
+
+
 def test_usage_errors_name_what_is_allowed():
     assert parse_seeds("0-2,7") == (0, 1, 2, 7) and parse_seeds("4") == (4,)
     for bad, why in (("3-1", "not a range"), ("x", "whole numbers"), ("1,1", "twice"), ("-1", "whole numbers")):

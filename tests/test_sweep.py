@@ -46,6 +46,14 @@ def test_the_spec_expands_to_points_with_their_configs(spec_file):
     assert spec.points[3].loop.seed == 1
     assert spec.swept_keys == ("controller", "controllers.dhp.weight_bound")
     assert load_spec(spec_file).points[3].point_id == spec.points[3].point_id        # stable across reads
+    assert {p.settings["plant"] for p in spec.points} == {"nominal"}                # the deployment's plant
+
+
+def test_the_plant_is_a_swept_key(tmp_path):
+    write_hop(tmp_path)
+    spec = parse_spec({"scenario": "hop.yaml", "grid": {"plant": ["nominal", "h1"]}}, source="s", base_dir=tmp_path)
+    assert [p.plant.name for p in spec.points] == ["nominal", "h1"] and spec.swept_keys == ("plant",)
+    assert spec.points[0].point_id != spec.points[1].point_id
 
 
 @pytest.mark.parametrize(("change", "match"), [
@@ -56,6 +64,7 @@ def test_the_spec_expands_to_points_with_their_configs(spec_file):
     ({"grid": {"safety.x": [1]}}, "a setting key"),
     ({"base": {"controller": "lqr"}}, "one of dhp, pd, mnn"),
     ({"base": {"realism": "yes"}}, "realism = 'yes': true or false"),
+    ({"grid": {"plant": ["nominal", "moon"]}}, "plant = 'moon': one of nominal, h1, rigid-body"),
     ({"seeds": "5-1"}, "not a range"),
     ({"grid": {"controller": []}}, "a non-empty list"),
     ({"colour": 1}, "colour = 1: unknown key"),
