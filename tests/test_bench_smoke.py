@@ -21,6 +21,8 @@ CASES = {
     "driver_rtt.py": (["--cycles", "2000"], lambda d: d["drivers"]["loopback"]),
     "loop_realtime.py": (["--seconds", "0.3"], lambda d: d["period_s"]),
     "driver_soak.py": (["--seconds", "0.4", "--block", "0.2"], lambda d: d["settings"]["new"]["miss_span_s"]),
+    "sweep_throughput.py": (["--points", "1", "--workers", "1"],
+                            lambda d: d["ratio"]),
     "plant_seeds.py": (["--fit"], lambda d: d["torque_per_u_n_m"]),
 }
 

@@ -131,7 +131,8 @@ def test_a_sigkilled_run_is_closed_as_cut_short_at_the_next_start(tmp_path: Path
         code, out, err = ctl(again, "report", run_dir.name, "--out", str(tmp_path / "fig"))
         assert code == 0, err
         assert note in out and "e_max" in out
-        figures = json.loads((tmp_path / "fig" / "indices.json").read_text())
+        [folder] = [p for p in (tmp_path / "fig").iterdir() if p.is_dir()]     # the report's own subfolder
+        figures = json.loads((folder / "indices.json").read_text())
         assert note in json.dumps(figures)                                  # the figures' title says so too
     finally:
         assert again.stop() == 0, again.log()
