@@ -16,15 +16,16 @@ variable / command-line option), the key path, the value and what is allowed.
 from __future__ import annotations
 
 import dataclasses
-import os
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, get_type_hints
 
-from config.files import read_yaml, shipped
-from config.schema import ConfigError, build, spec, to_plain
+from config.files import located, read_yaml, shipped
+from config.paths import (SOCKET_NAME, SYSTEM_RUN_DIR, SYSTEM_SOCKET, _env, client_socket_path,  # noqa: F401
+                          default_run_dir, default_socket_path)
+from config.schema import ConfigError, FieldValueError, build, spec, to_plain
 from controller.arm import ArmConfig, Geometry
 
 if TYPE_CHECKING:
@@ -44,9 +45,6 @@ ENV_KEYS: dict[str, str] = {
 #: Environment variable naming the entry file when ``--config`` is not given.
 ENV_CONFIG = "SCORBOT_CONFIG"
 DEFAULT_CONFIG = shipped("service/loopback.yaml")
-SOCKET_NAME = "scorbotd.sock"
-SYSTEM_SOCKET = Path("/run/scorbot") / SOCKET_NAME
-SYSTEM_RUN_DIR = Path("/var/lib/scorbot/runs")
 
 #: Keys of the entry file whose values are paths (resolved against the file's folder).
 _PATH_KEYS = ("arm", "driver.options", "service.socket_path", "service.run_dir")
@@ -71,7 +69,13 @@ class ServiceSection:
 
     def __post_init__(self) -> None:
         if isinstance(self.socket_mode, str) and not re.fullmatch(r"0?[0-7]{3}", self.socket_mode):
-            raise ValueError(f"socket_mode {self.socket_mode!r}: octal permission text like \"0660\"")
+            raise FieldValueError("socket_mode", self.socket_mode, "octal permission text like \"0660\"")
+        if self.socket_mode_bits & 0o002:
+            # Connecting to a Unix socket needs write permission: "other" write lets every local
+            # user drive the arm.  Widen access with socket_group instead.
+            raise FieldValueError("socket_mode", self.socket_mode,
+                                  "world-writable: every local user could drive the arm; use \"0660\" "
+                                  "(operators join socket_group) or \"0600\"")
 
     @property
     def socket_mode_bits(self) -> int:
@@ -133,44 +137,6 @@ class Override:
     key: str
     value: Any
     origin: str
-
-
-# --------------------------------------------------------------------------- default locations
-
-def _env(env: Mapping[str, str] | None) -> Mapping[str, str]:
-    return os.environ if env is None else env
-
-
-def default_socket_path(env: Mapping[str, str] | None = None) -> Path:
-    """$RUNTIME_DIRECTORY (systemd), else $XDG_RUNTIME_DIR/scorbot for a non-root user, else /run/scorbot."""
-    e = _env(env)
-    if e.get("RUNTIME_DIRECTORY"):
-        return Path(e["RUNTIME_DIRECTORY"].split(":")[0]) / SOCKET_NAME
-    if os.geteuid() != 0 and e.get("XDG_RUNTIME_DIR"):
-        return Path(e["XDG_RUNTIME_DIR"]) / "scorbot" / SOCKET_NAME
-    return SYSTEM_SOCKET
-
-
-def client_socket_path(env: Mapping[str, str] | None = None) -> Path:
-    """The socket scorbotctl talks to without --socket: $SCORBOT_SOCKET, else the user's own
-    daemon's socket if it exists, else the system daemon's."""
-    e = _env(env)
-    if e.get("SCORBOT_SOCKET"):
-        return Path(e["SCORBOT_SOCKET"])
-    mine = default_socket_path(e)
-    return mine if mine.exists() else SYSTEM_SOCKET
-
-
-def default_run_dir(env: Mapping[str, str] | None = None) -> Path:
-    """$STATE_DIRECTORY/runs (systemd), else $XDG_STATE_HOME (or ~/.local/state)/scorbot/runs for a
-    non-root user, else /var/lib/scorbot/runs."""
-    e = _env(env)
-    if e.get("STATE_DIRECTORY"):
-        return Path(e["STATE_DIRECTORY"].split(":")[0]) / "runs"
-    if os.geteuid() != 0:
-        base = e.get("XDG_STATE_HOME") or str(Path.home() / ".local" / "state")
-        return Path(base) / "scorbot" / "runs"
-    return SYSTEM_RUN_DIR
 
 
 # --------------------------------------------------------------------------- overrides
@@ -242,7 +208,14 @@ def load_service_config(path: str | Path | None = None, overrides: Sequence[Over
         ConfigError: naming the file (or variable / option), the key path, the value and what is
             allowed, for any missing file, unknown key, wrong type or out-of-range value.
     """
-    e = _env(env)
+    try:
+        return _load_service_config(path, overrides, _env(env))
+    except ConfigError as exc:
+        raise located(exc) from exc
+
+
+def _load_service_config(path: str | Path | None, overrides: Sequence[Override],
+                         e: Mapping[str, str]) -> ServiceConfig:
     entry = Path(path or e.get(ENV_CONFIG) or DEFAULT_CONFIG).expanduser().resolve()
     tree = read_yaml(entry)
     controllers = tree.get("controllers")
@@ -274,8 +247,12 @@ def _build_tree(tree: Mapping[str, Any], source: str) -> ServiceConfig:
     from daemon.loop import LoopConfig
     from daemon.safety import SafetyConfig
 
-    sections = {k: tree.get(k) for k in ("loop", "safety", "service")}
+    sections = {k: tree.get(k) for k in _SECTIONS}
     rest = {k: v for k, v in tree.items() if k not in sections}
+    allowed = sorted([*(f.name for f in dataclasses.fields(_EntryFile)), *_SECTIONS])
+    unknown = sorted((k for k in rest if k not in allowed), key=str)
+    if unknown:                                # checked here: _EntryFile alone knows only part of them
+        raise ConfigError(source, str(unknown[0]), rest[unknown[0]], f"unknown key; allowed keys: {', '.join(allowed)}")
     override: Any = {}
     if isinstance(rest.get("driver"), Mapping) and "override" in rest["driver"]:
         rest["driver"] = dict(rest["driver"])
@@ -292,6 +269,10 @@ def _build_tree(tree: Mapping[str, Any], source: str) -> ServiceConfig:
     sources = {"entry": source, "arm": head.arm, "driver_options": head.driver.options or "<defaults>",
                **{f"controllers.{k}": v for k, v in head.controllers.items()}}
     return ServiceConfig(arm, head.driver.name, driver_options, controllers, loop, safety, service, sources)
+
+
+#: The entry file's sections built by their own layers (daemon.loop, daemon.safety, this module).
+_SECTIONS = ("loop", "safety", "service")
 
 
 def _driver_options(ref: DriverRef, arm: ArmConfig, source: str, override: Mapping[str, Any]) -> dict[str, Any]:
@@ -379,8 +360,11 @@ def load_trajectory(name_or_path: str | Path, geometry: Geometry | None = None, 
         TrajectoryLimitError: (with ``arm``) a sample breaks a limit: segment, joint, time, limit.
     """
     path = trajectory_path(name_or_path)
-    return trajectory_from_mapping(read_yaml(path), source=str(path),
-                                   geometry=geometry or (arm.geometry if arm else None), arm=arm)
+    try:
+        return trajectory_from_mapping(read_yaml(path), source=str(path),
+                                       geometry=geometry or (arm.geometry if arm else None), arm=arm)
+    except ConfigError as exc:
+        raise located(exc) from exc
 
 
 def trajectory_from_mapping(data: Any, *, source: str = "<trajectory>", geometry: Geometry | None = None,

@@ -30,16 +30,42 @@ _MISSING = dataclasses.MISSING
 class ConfigError(ValueError):
     """A configuration value is missing, unknown, of the wrong type or out of range.
 
-    Attributes: ``source`` (file name or "<defaults>"), ``key`` (dotted key path), ``value`` and
-    ``allowed`` (a human description of what would have been accepted).
+    Attributes: ``source`` (file name or "<defaults>"), ``key`` (dotted key path), ``value``,
+    ``allowed`` (a human description of what would have been accepted) and ``line`` (1-based line
+    of ``key`` in the file ``source``, when known: see ``config.files.located``).  The message is
+    ``source[:line]: key = value: allowed``; a mapping or list value is shown by its size only
+    (printing a whole section hides the one wrong entry).
     """
 
-    def __init__(self, source: str, key: str, value: Any, allowed: str) -> None:
-        self.source, self.key, self.value, self.allowed = source, key, value, allowed
-        shown = repr(value)
-        if len(shown) > 80:
-            shown = shown[:77] + "..."
-        super().__init__(f"{source}: {key or '<top>'} = {shown}: {allowed}")
+    def __init__(self, source: str, key: str, value: Any, allowed: str, line: int | None = None) -> None:
+        self.source, self.key, self.value, self.allowed, self.line = source, key, value, allowed, line
+        where = f"{source}:{line}" if line else source
+        super().__init__(f"{where}: {key or '<top>'} = {shown_value(value)}: {allowed}")
+
+    def with_source(self, source: str, key: str | None = None, line: int | None = None) -> "ConfigError":
+        """The same error told about another origin (an option, a variable, a file and line)."""
+        return ConfigError(source, self.key if key is None else key, self.value, self.allowed, line)
+
+
+def shown_value(value: Any) -> str:
+    """``value`` for an error message: a scalar's repr (cut at 80 characters), a mapping's keys,
+    a list's length."""
+    if isinstance(value, Mapping):
+        keys = ", ".join(str(k) for k in list(value)[:6]) + (", ..." if len(value) > 6 else "")
+        return f"{{a mapping of {len(value)} keys: {keys}}}"
+    if isinstance(value, (list, tuple)) and len(value) > 6:
+        return f"[a list of {len(value)} values]"
+    shown = repr(value)
+    return shown if len(shown) <= 80 else shown[:77] + "..."
+
+
+class FieldValueError(ValueError):
+    """Raised by a config dataclass's ``__post_init__`` for one field: the error then names that
+    field's key and value, not the whole section."""
+
+    def __init__(self, name: str, value: Any, allowed: str) -> None:
+        super().__init__(allowed)
+        self.name, self.value, self.allowed = name, value, allowed
 
 
 def spec(default: Any = _MISSING, *, ge: float | None = None, gt: float | None = None,
@@ -81,6 +107,8 @@ def build(cls: type[T], data: Any, *, source: str = "<config>", key: str = "") -
         obj = cls(**kwargs)
     except ConfigError:
         raise
+    except FieldValueError as exc:          # a one-field check in __post_init__
+        raise ConfigError(source, _join(key, exc.name), exc.value, exc.allowed) from exc
     except (ValueError, TypeError) as exc:  # cross-field checks in __post_init__
         raise ConfigError(source, key, dict(data), str(exc)) from exc
     return obj

@@ -69,7 +69,9 @@ def test_relative_paths_resolve_against_the_including_file(tmp_path: Path) -> No
     (ENTRY.replace("period_s: 0.01", "period_s: -1.0"), "loop.period_s", "out of range"),
     (ENTRY.replace("period_s: 0.01", "perod_s: 0.01"), "loop.perod_s", "unknown key"),
     (ENTRY.replace("log_level: info", "log_level: loud"), "service.log_level", "one of"),
-    (ENTRY.replace("log_level: info", "socket_mode: rw-rw----"), "service", "octal"),
+    (ENTRY.replace("log_level: info", "socket_mode: rw-rw----"), "service.socket_mode", "octal"),
+    (ENTRY.replace("log_level: info", "socket_mode: \"0666\""), "service.socket_mode", "world-writable"),
+    (ENTRY.replace("log_level: info", "socket_mode: 0662"), "service.socket_mode", "world-writable"),
     (ENTRY.replace("log_level: info", "max_clients: true"), "service.max_clients", "whole number"),
     (ENTRY.replace("name: loopback", "name: telepathy"), "driver.name", "registered drivers"),
     (ENTRY.replace("{pd: {pd}}", "{lqr: {pd}}"), "controllers.lqr", "a controller name"),
@@ -213,3 +215,70 @@ def test_only_regular_files_below_the_cap_are_read(tmp_path: Path) -> None:
     with pytest.raises(ConfigError) as info:
         load_service_config(entry, env={})
     assert info.value.source == str(fifo) and "a FIFO" in info.value.allowed
+
+
+def test_an_unknown_top_level_key_lists_every_allowed_key(tmp_path: Path) -> None:
+    entry = write_entry(tmp_path, ENTRY + "colour: red\n")
+    with pytest.raises(ConfigError) as info:
+        load_service_config(entry, env={})
+    allowed = info.value.allowed.split("allowed keys: ")[1].split(", ")
+    assert {"loop", "safety", "service", "arm", "driver", "controllers", "format", "description"} == set(allowed)
+    assert f"{entry}:7: colour" in str(info.value)            # the file and the line of the key
+
+
+def test_a_duplicate_key_is_refused_with_both_lines(tmp_path: Path) -> None:
+    entry = write_entry(tmp_path, ENTRY + "loop: {{period_s: 0.02}}\n")
+    with pytest.raises(ConfigError) as info:
+        load_service_config(entry, env={})
+    text = str(info.value)
+    assert str(entry) in text and "duplicate key 'loop'" in text and "first given at line 5" in text
+    assert info.value.line == 7
+    nested = write_entry(tmp_path, ENTRY.replace("{{period_s: 0.01}}", "{{period_s: 0.01, period_s: 0.02}}"))
+    with pytest.raises(ConfigError, match="duplicate key 'period_s'"):
+        load_service_config(nested, env={})
+
+
+def test_yaml_merge_keys_are_not_duplicates() -> None:
+    from config.files import parse_yaml
+
+    assert parse_yaml("base: &b {x: 1, y: 2}\nc: {<<: *b, x: 3}\n")["c"] == {"x": 3, "y": 2}
+
+
+def test_an_alias_bomb_is_refused_before_it_is_expanded(tmp_path: Path) -> None:
+    from config.files import MAX_YAML_VALUES, read_yaml
+
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 9)]   # 10^9 values
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text("\n".join(lines) + "\n")
+    with pytest.raises(ConfigError) as info:
+        read_yaml(bomb)
+    assert info.value.source == str(bomb) and f"more than {MAX_YAML_VALUES} values" in info.value.allowed
+    small = tmp_path / "ok.yaml"                       # a few aliases are still fine
+    small.write_text("p: &p [0.0, 0.4, -0.9]\nq: *p\n")
+    assert read_yaml(small)["q"] == [0.0, 0.4, -0.9]
+
+
+def test_a_bad_socket_mode_names_the_key_not_the_whole_section(tmp_path: Path) -> None:
+    entry = write_entry(tmp_path, ENTRY.replace("log_level: info", "log_level: info, socket_mode: \"0666\", "
+                                                "max_clients: 4, reply_timeout_s: 2.0"))
+    with pytest.raises(ConfigError) as info:
+        load_service_config(entry, env={})
+    text = str(info.value)
+    assert "service.socket_mode = '0666'" in text and "max_clients" not in text and "{" not in text
+
+
+def test_a_trajectory_error_names_the_file_and_line() -> None:
+    path = Path(__file__).parent / "data" / "bad-unknown-key.yaml"
+    with pytest.raises(ConfigError) as info:
+        load_trajectory(path)
+    assert str(info.value).startswith(f"{path}:8: repeats = 3: unknown key")
+
+
+def test_key_line_follows_lists_and_nested_keys() -> None:
+    from config.files import key_line
+
+    text = "name: t\ncycle:\n  - {hold_s: 1}\n  - move_to: G\n    duration_s: .inf\n"
+    assert key_line(text, "cycle[1].duration_s") == 5 and key_line(text, "cycle[0]") == 3
+    assert key_line(text, "name") == 1 and key_line(text, "colour") is None
+    assert key_line("a: [unclosed", "a") is None

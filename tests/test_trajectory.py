@@ -158,8 +158,10 @@ def test_bad_file_gives_a_config_error_naming_file_and_key(name, key, text):
     with pytest.raises(ConfigError) as info:
         load(name)
     err = info.value
-    assert err.source == str(DATA / name) and str(err).startswith(str(DATA / name) + ": ")
+    assert err.source == str(DATA / name) and str(err).startswith(f"{DATA / name}:{err.line}: " if err.line
+                                                                    else f"{DATA / name}: ")
     assert err.key == key
+    assert err.line is not None or name == "bad-not-a-mapping.yaml"   # the line wherever the key is in the file
     assert text in str(err)
 
 
