@@ -449,6 +449,11 @@ class ControlLoop:
     def _handle(self, p: PendingRequest, now: float) -> OperatorReply | None:
         kind = p.request.kind
         m = self._machine
+        event = {"start": Event.START, "stop": Event.STOP, "home": Event.HOME, "run": Event.RUN,
+                 "estop": Event.ESTOP, "reset": Event.RESET}[kind]
+        already = m.already_holds(event)
+        if already is not None:           # the wanted state holds: success, nothing changes
+            return OperatorReply.success(already, state=m.state.name, changed=False)
         if kind == "reset":
             if m.state not in LATCHED:
                 return OperatorReply.refused(m.refusal(Event.RESET, tuple(self._measured.homed)))
@@ -464,8 +469,6 @@ class ControlLoop:
             return None
         if self._shutdown.is_set() and kind != "estop":
             return OperatorReply.refused("the daemon is shutting down")
-        event = {"start": Event.START, "stop": Event.STOP, "home": Event.HOME, "run": Event.RUN,
-                 "estop": Event.ESTOP}[kind]
         if kind == "estop":
             self._fault("operator_estop", f"operator estop from {p.request.source}", now)
             return OperatorReply.success("emergency stop latched; run scorbotctl reset when safe",

@@ -299,6 +299,24 @@ class SafetyMachine:
             return self.handle(Event.ESTOP, reason=record.cause)
         return self.handle(Event.FAULT0 if record.category == 0 else Event.FAULT1, reason=record.cause)
 
+    def already_holds(self, event: Event) -> str | None:
+        """What to tell the operator when the state ``event`` asks for already holds (the
+        command then succeeds without changing anything), else None.  Start when powered and
+        holding; stop when powered off (DISABLED, or latched in FAULT/ESTOP); reset when nothing
+        is latched; estop when already in ESTOP."""
+        st = self.state
+        if event is Event.START and st is State.ENABLED:
+            return "already ENABLED (powered and holding): nothing to do"
+        if event is Event.STOP and st is State.DISABLED:
+            return "already DISABLED (stopped and powered off): nothing to do"
+        if event is Event.STOP and st in LATCHED:
+            return f"already stopped: state {st.name}, outputs off; run scorbotctl reset when safe"
+        if event is Event.RESET and st in (State.DISABLED, State.ENABLED):
+            return f"state {st.name}: no latched fault, nothing to reset"
+        if event is Event.ESTOP and st is State.ESTOP:
+            return "already in ESTOP (latched, outputs off); run scorbotctl reset when safe"
+        return None
+
     def refusal(self, event: Event, homed: tuple[bool, ...]) -> str:
         """Why ``event`` is not allowed now, and what to do instead."""
         st = self.state

@@ -121,8 +121,8 @@ def test_random_operator_requests_through_the_loop_never_move_out_of_a_fault(kin
                     assert started_after
                 if st_ in LATCHED or st_ is State.DISABLED:
                     assert rig.sim.applied == (0.0, 0.0, 0.0)
-            if kind == "reset" and reply.ok:
-                assert rig.state is State.DISABLED
+            if kind == "reset" and reply.ok and reply.data.get("changed") is not False:
+                assert rig.state is State.DISABLED      # (changed False: nothing was latched, nothing changes)
     finally:
         rig.close()
 
