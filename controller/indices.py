@@ -78,8 +78,11 @@ TABLE1: dict[str, QualityIndices] = {
 }
 
 
-def format_comparison(ours: QualityIndices, controller: str) -> str:
-    """A plain-text table of our 12 indices beside the article's Table 1 column for ``controller``."""
+def format_comparison(ours: QualityIndices, controller: str, *, ours_from: str = "this run") -> str:
+    """A plain-text table of our 12 indices beside the article's Table 1 column for ``controller``,
+    with a last line saying where each column comes from: ``ours_from`` describes ours (e.g. "a
+    simulation on the loopback plant model"); Table 1 is the article's experiment on the real
+    arm; ratio = ours / Table 1."""
     paper = TABLE1.get(controller)
     lines = [f"{'index':<8}{'unit':<7}{'joint':>5}{'ours':>12}{'Table 1':>12}{'ratio':>8}"]
     for name in INDEX_NAMES:
@@ -88,4 +91,6 @@ def format_comparison(ours: QualityIndices, controller: str) -> str:
             ref = getattr(paper, name)[j] if paper else float("nan")
             ratio = mine / ref if paper and ref else float("nan")
             lines.append(f"{name:<8}{INDEX_UNITS[name]:<7}{j + 1:>5}{mine:>12.4g}{ref:>12.4g}{ratio:>8.2f}")
+    lines.append(f"ours: {ours_from}; Table 1: the article's experiment on the real Scorbot-ER 4pc; "
+                 "ratio = ours / Table 1 (below 1: a smaller error than the article's)")
     return "\n".join(lines)

@@ -1,7 +1,14 @@
 """scorbotctl: the operator's command line, a client of scorbotd's socket (docs/operations.md).
 
-Exit codes: 0 done; 1 refused or failed (the message says why and what to do); 2 the daemon is
-unreachable, or bad usage (unknown option, unreadable trajectory file).
+Every command ends in one :class:`Outcome`: with ``--json`` it is printed as ONE envelope
+``{"ok", "code", "message", "data"}`` on stdout (errors found by scorbotctl itself too: the
+daemon unreachable, a bad file, bad usage); without it, the text goes to stdout on success and
+the message to stderr on failure.  Exit codes (by ``code``, :func:`exit_code`): 0 done, or the
+wanted state already held; 1 refused or did not finish (the message says why and what to do);
+2 bad usage, a bad file, or the daemon is unreachable.
+
+Only the standard library and the wire format are imported at start (``scorbotctl estop`` must
+be quick: bench/cli_startup.py); the numerical layers load in the commands that need them.
 """
 from __future__ import annotations
 
@@ -12,15 +19,13 @@ import os
 import socket
 import sys
 import time
-from dataclasses import dataclass
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, NoReturn, TextIO
 
-from config.loader import client_socket_path, is_trajectory_name, trajectory_path
+from config.paths import client_socket_path
 from config.schema import ConfigError
-from controller.arm import Geometry
-from controller.indices import format_comparison
 from daemon import cli_format, protocol
 from daemon.protocol import Reply
 
@@ -29,6 +34,55 @@ EXIT_OK, EXIT_REFUSED, EXIT_USAGE = 0, 1, 2
 POLL_S = 0.2
 #: Safety states in which an activity (homing, a run, its stop) is still going on.
 BUSY_STATES = frozenset({"HOMING", "RUNNING", "STOPPING"})
+
+# Codes scorbotctl gives itself (the daemon's are protocol.CODES).
+USAGE = "usage"                 # a bad command line
+BAD_FILE = "bad_file"           # a file named on the command line is unreadable or invalid
+UNREACHABLE = "unreachable"     # no daemon answers on the socket
+NOT_FINISHED = "not_finished"   # home/run --wait: the activity ended otherwise than done
+INTERRUPTED = "interrupted"     # Ctrl-C while waiting (the daemon carries on)
+FAILED = "failed"               # a local step failed (an unreadable recorded run)
+CLIENT_CODES = (USAGE, BAD_FILE, UNREACHABLE, NOT_FINISHED, INTERRUPTED, FAILED)
+#: Codes that mean "the request itself was wrong": exit 2 like bad usage.
+_USAGE_CODES = frozenset({USAGE, BAD_FILE, UNREACHABLE, protocol.BAD_REQUEST, protocol.BAD_JSON,
+                          protocol.UNKNOWN_COMMAND, protocol.UNSUPPORTED_VERSION, protocol.TOO_LARGE})
+
+
+def exit_code(code: str) -> int:
+    """The exit status for an outcome's code: 0 ok, 2 usage/file/unreachable/malformed, else 1."""
+    if code == protocol.OK:
+        return EXIT_OK
+    return EXIT_USAGE if code in _USAGE_CODES else EXIT_REFUSED
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How one command ended: the envelope's fields and the human text (stdout on success;
+    the message goes to stderr on failure).  ``streamed``: the command printed its output as it
+    went (watch), so nothing more is printed."""
+
+    ok: bool
+    code: str
+    message: str = ""
+    data: Any = None
+    text: str | None = None
+    streamed: bool = False
+
+    @staticmethod
+    def of(reply: Reply, text: str | None = None) -> "Outcome":
+        return Outcome(reply.ok, reply.code, reply.message, reply.data, text)
+
+    @staticmethod
+    def error(code: str, message: str, data: Any = None) -> "Outcome":
+        return Outcome(False, code, message, data)
+
+    def envelope(self) -> dict[str, Any]:
+        return {"ok": self.ok, "code": self.code, "message": self.message,
+                "data": {} if self.data is None else self.data}
+
+
+class UsageError(Exception):
+    """A bad command line (raised by the parser instead of printing and exiting)."""
 
 
 class DaemonUnreachable(OSError):
@@ -113,104 +167,139 @@ class Ctl:
         if self._client is not None:
             self._client.close()
 
-    def emit(self, data: Any, text: str) -> None:
-        print(json.dumps(data, indent=2) if self.args.json else text, file=self.out)
-
-    def finish(self, reply: Reply, text: str | None = None) -> int:
-        """Print a reply and map it to an exit code."""
-        if self.args.json:
-            print(json.dumps({"ok": reply.ok, "code": reply.code, "message": reply.message, "data": reply.data},
-                             indent=2), file=self.out)
-        elif reply.ok:
-            print(text or reply.message or "ok", file=self.out)
-        else:
-            print(f"scorbotctl: {self.args.command} {reply.code}: {reply.message}", file=self.err)
-        if reply.ok:
-            return EXIT_OK
-        return EXIT_USAGE if reply.code in (protocol.BAD_REQUEST, protocol.BAD_JSON, protocol.UNKNOWN_COMMAND,
-                                            protocol.UNSUPPORTED_VERSION, protocol.TOO_LARGE) else EXIT_REFUSED
-
-    def status(self) -> int:
+    def status(self) -> Outcome:
         reply = self.client.request("status")
-        return self.finish(reply, cli_format.format_status(reply.data or {}) if reply.ok else None)
+        return Outcome.of(reply, cli_format.format_status(reply.data or {}) if reply.ok else None)
 
-    def simple(self) -> int:
+    def simple(self) -> Outcome:
+        """start, stop, reset, estop, home [--wait]."""
+        before = None
+        if getattr(self.args, "wait", False):
+            before = (self.client.request("status").data or {}).get("last_result")
         reply = self.client.request(self.args.command)
-        if not reply.ok or not getattr(self.args, "wait", False):
-            return self.finish(reply)
+        if not reply.ok or not getattr(self.args, "wait", False) or (reply.data or {}).get("changed") is False:
+            return Outcome.of(reply)
         if not self.args.json:
             print(reply.message or "ok", file=self.out)
-        final = self.wait_idle(reply_before=(self.client.request("status").data or {}).get("last_result"))
+        final = self.wait_idle(reply_before=before)
         if final.get("state") in ("FAULT", "ESTOP") or not all(final.get("homed") or [False]):
-            print(f"scorbotctl: home did not complete: {cli_format.format_status(final)}", file=self.err)
-            return EXIT_REFUSED
-        self.emit(final, "homed")
-        return EXIT_OK
+            return Outcome.error(NOT_FINISHED, f"home did not complete: {cli_format.format_status(final)}", final)
+        return Outcome(True, protocol.OK, "homed", final, "homed")
 
-    def run(self) -> int:
+    def run(self) -> Outcome:
+        from config.loader import is_trajectory_name
+
         spec_: Any = self.args.trajectory
-        try:
-            if not is_trajectory_name(spec_):
-                from config.files import read_yaml
-
-                # The daemon takes only shipped names or content (it opens no file a client names,
-                # and may not see the operator's files anyway): send the file's content.
-                spec_ = read_yaml(trajectory_path(spec_))
-        except ConfigError as exc:
-            print(f"scorbotctl: run: {exc}", file=self.err)
-            return EXIT_USAGE
+        source: Path | None = None
+        if not is_trajectory_name(spec_):
+            loaded = self._read_trajectory_file(Path(spec_).expanduser())
+            if isinstance(loaded, Outcome):
+                return loaded
+            source, spec_ = Path(spec_).expanduser(), loaded
         before = (self.client.request("status").data or {}).get("last_result")
         reply = self.client.request("run", {"trajectory": spec_, "controller": self.args.controller})
-        if not reply.ok or not self.args.wait:
-            return self.finish(reply)
+        if not reply.ok:
+            return self._located_refusal(reply, source)
+        if not self.args.wait:
+            return Outcome.of(reply)
         final = self.wait_idle(reply_before=before)
+        deadline = time.monotonic() + 10.0
+        while (final.get("last_result") or {}).get("end_reason") == "finished" and not final["last_result"].get(
+                "indices") and time.monotonic() < deadline:
+            time.sleep(POLL_S)         # the writer thread computes the indices once the run's data is on disk
+            final = self.client.request("status").data or {}
         result = final.get("last_result") or {}
-        self.emit(result, cli_format.format_result(result) if result else cli_format.format_status(final))
-        return EXIT_OK if result.get("end_reason") == "finished" else EXIT_REFUSED
+        text = cli_format.format_result(result, final.get("driver")) if result else cli_format.format_status(final)
+        reason = result.get("end_reason")
+        if reason == "finished":
+            return Outcome(True, protocol.OK, f"run {result.get('trajectory')} with {result.get('controller')}: "
+                           "finished", result, text)
+        return Outcome(False, NOT_FINISHED, f"run did not finish: {reason or 'no result'}\n{text}", result)
+
+    def _read_trajectory_file(self, path: Path) -> Any:
+        """The parsed content of a trajectory file, or the Outcome of why it cannot be sent.  The
+        daemon takes only shipped names or content (it opens no file a client names, and may not
+        see the operator's files anyway).  Read with the daemon's own limits (size, duplicate
+        keys, alias expansion); a non-finite number is refused here, as JSON cannot carry it."""
+        from config.files import key_line, read_yaml
+
+        try:
+            data = read_yaml(path)
+        except ConfigError as exc:
+            return Outcome.error(BAD_FILE, str(exc))
+        bad = _first_non_finite(data)
+        if bad is not None:
+            key, value = bad
+            exc = ConfigError(str(path), key, value, "expected a finite number")
+            return Outcome.error(BAD_FILE, str(_with_line(exc, path)))
+        return data
+
+    def _located_refusal(self, reply: Reply, source: Path | None) -> Outcome:
+        """A refused run of a file: the daemon named the key path in the content it was sent;
+        say which file and line that is."""
+        where = (reply.data or {}).get("error") if isinstance(reply.data, dict) else None
+        if source is None or not isinstance(where, dict) or not isinstance(where.get("key"), str):
+            return Outcome.of(reply)
+        exc = ConfigError(str(source), where["key"], where.get("value"), str(where.get("allowed", "")))
+        return Outcome(False, reply.code, f"bad trajectory: {_with_line(exc, source)}", reply.data)
 
     def wait_idle(self, reply_before: Any) -> dict[str, Any]:
         """Poll status (a progress bar on stderr) until nothing is in progress.  An activity counts
         as over once it was seen, once a new result differs from ``reply_before``, or after a
         grace second (the reply comes a moment before the loop publishes the new state)."""
-        seen, started, shown = False, time.monotonic(), -1.0
+        seen, started, shown, label = False, time.monotonic(), -1.0, ""
         tty = self.err.isatty()
         while True:
             status = self.client.request("status").data or {}
             run = status.get("run")
             if run:
                 seen = True
+                label = f"{run.get('trajectory')}/{run.get('controller')}"
                 fraction = max(shown, float(run.get("progress") or 0.0))   # the stop phase reads 0
                 if tty or fraction >= shown + 0.1:                        # a log gets a line per 10 %
-                    label = f"{run.get('trajectory')}/{run.get('controller')}"
-                    print(("\r" if tty else "") + cli_format.progress_bar(fraction, label), end="" if tty else "\n",
-                          file=self.err, flush=True)
+                    self._bar(fraction, label, tty)
                     shown = fraction
             busy = bool(run) or status.get("state") in BUSY_STATES
             changed = status.get("last_result") != reply_before
             if not busy and (seen or changed or time.monotonic() - started > 1.0):
-                if seen and tty:
-                    print(file=self.err)
+                if seen:
+                    last = status.get("last_result") or {}
+                    if last.get("end_reason") == "finished" or (label.startswith("homing") and all(
+                            status.get("homed") or [False])):
+                        self._bar(1.0, label, tty)      # the last poll fell before the end: show it
+                    if tty:
+                        print(file=self.err)
                 return status
             time.sleep(POLL_S)
 
-    def watch(self) -> int:
+    def _bar(self, fraction: float, label: str, tty: bool) -> None:
+        print(("\r" if tty else "") + cli_format.progress_bar(fraction, label), end="" if tty else "\n",
+              file=self.err, flush=True)
+
+    def watch(self) -> Outcome:
         n = 0
         try:
             while self.args.count is None or n < self.args.count:
-                status = self.client.request("status").data or {}
-                line = json.dumps(status) if self.args.json else cli_format.format_watch_line(status)
+                reply = self.client.request("status")
+                status = reply.data or {}
+                line = (json.dumps(Outcome.of(reply).envelope()) if self.args.json
+                        else cli_format.format_watch_line(status))
                 print(line, file=self.out, flush=True)
                 n += 1
                 time.sleep(self.args.interval)
         except KeyboardInterrupt:
             pass
-        return EXIT_OK
+        return Outcome(True, protocol.OK, f"{n} updates", streamed=True)
 
-    def runs(self) -> int:
+    def runs(self) -> Outcome:
+        if self.args.prune:
+            reply = self.client.request("prune", {"keep": self.args.keep})
+            return Outcome.of(reply, cli_format.format_prune(reply.data or {}) if reply.ok else None)
         reply = self.client.request("runs")
-        return self.finish(reply, cli_format.format_runs((reply.data or {}).get("runs", [])) if reply.ok else None)
+        return Outcome.of(reply, cli_format.format_runs((reply.data or {}).get("runs", [])) if reply.ok else None)
 
-    def report(self) -> int:
+    def report(self) -> Outcome:
+        from controller.indices import format_comparison
         from daemon import report, telemetry
 
         path = Path(self.args.run)
@@ -218,26 +307,29 @@ class Ctl:
             runs = (self.client.request("runs").data or {}).get("runs", [])
             match = [r for r in runs if self.args.run in (r.get("name"), r.get("path"))]
             if not match:
-                print(f"scorbotctl: report: no run directory {self.args.run!r} here or in the daemon's runs "
-                      "(see scorbotctl runs)", file=self.err)
-                return EXIT_USAGE
+                return Outcome.error(BAD_FILE, f"no run directory {self.args.run!r} here or in the "
+                                     "daemon's runs (see scorbotctl runs)")
             path = Path(match[-1]["path"])
         try:
             run = telemetry.load_run(path)
             indices = telemetry.run_indices(run)
         except ValueError as exc:                 # TelemetryError, or no trajectory phase
-            print(f"scorbotctl: report: {exc}", file=self.err)
-            return EXIT_REFUSED
-        text = format_comparison(indices, str(run.header.get("controller", "")))
+            return Outcome.error(FAILED, str(exc))
+        driver = ((run.header.get("config") or {}).get("driver") or {}).get("name")
+        realism = bool(run.header.get("realism"))
+        text = format_comparison(indices, str(run.header.get("controller", "")),
+                                 ours_from=cli_format.ours_from(driver, offline=run.header.get("clock") == "simulated",
+                                                                realism=realism))
         if self.args.out:
             controller = str(run.header.get("controller", "run"))
+            title = path.name + (" (realism)" if realism else "")
             written = report.write_report(Path(self.args.out), {controller: _Recorded(run.data, indices)},
-                                          geometry=_run_geometry(run.header), title=path.name)
+                                          geometry=_run_geometry(run.header), title=title)
             text += f"\n{len(written)} files written to {self.args.out}"
-        self.emit({"run_dir": str(path), "indices": indices.as_dict()}, text)
-        return EXIT_OK
+        return Outcome(True, protocol.OK, f"indices of {path.name}", {"run_dir": str(path),
+                                                                       "indices": indices.as_dict()}, text)
 
-    def simulate(self) -> int:
+    def simulate(self) -> Outcome:
         from config.loader import load_service_config, load_trajectory
         from daemon.simulate import run_scenario
 
@@ -245,26 +337,46 @@ class Ctl:
             cfg = load_service_config(self.args.config)
             traj = load_trajectory(self.args.scenario, arm=cfg.arm)
         except (ConfigError, ValueError) as exc:
-            print(f"scorbotctl: simulate: {exc}", file=self.err)
-            return EXIT_USAGE
+            return Outcome.error(BAD_FILE, str(exc))
         result = run_scenario(traj, self.args.controller, arm=cfg.arm, controllers=cfg.controllers,
                               seed=self.args.seed, realism=self.args.realism,
                               run_root=Path(self.args.report) / "runs" if self.args.report else None)
         if self.args.report:
             from daemon import report
 
-            report.write_report(Path(self.args.report), {self.args.controller: result},
-                                geometry=cfg.arm.geometry, title=f"simulated {self.args.scenario}")
-        if self.args.json:
-            print(json.dumps({"scenario": self.args.scenario, "controller": self.args.controller,
-                              "seed": self.args.seed, "steps": result.steps, "sim_time_s": result.sim_time_s,
-                              "wall_s": result.wall_s, "metrics": cli_format.metrics_json(result.indices)}),
-                  file=self.out)
-        else:
-            print(f"simulated {self.args.scenario} with {self.args.controller}: {result.steps} steps, "
-                  f"{result.sim_time_s:.2f} s simulated in {result.wall_s:.2f} s", file=self.out)
-            print(format_comparison(result.indices, self.args.controller), file=self.out)
-        return EXIT_OK
+            report.write_report(Path(self.args.report), {self.args.controller: result}, geometry=cfg.arm.geometry,
+                                title=f"simulated {self.args.scenario}" + (" (realism)" if self.args.realism else ""))
+        from controller.indices import format_comparison
+
+        data = {"scenario": self.args.scenario, "controller": self.args.controller, "seed": self.args.seed,
+                "realism": self.args.realism, "steps": result.steps, "sim_time_s": result.sim_time_s,
+                "wall_s": result.wall_s, "metrics": cli_format.metrics_json(result.indices)}
+        message = (f"simulated {self.args.scenario} with {self.args.controller}: {result.steps} steps, "
+                   f"{result.sim_time_s:.2f} s simulated in {result.wall_s:.2f} s")
+        text = message + "\n" + format_comparison(result.indices, self.args.controller,
+                                                  ours_from=cli_format.ours_from(offline=True,
+                                                                                 realism=self.args.realism))
+        return Outcome(True, protocol.OK, message, data, text)
+
+
+def _first_non_finite(data: Any, path: str = "") -> tuple[str, float] | None:
+    """The key path and value of the first inf or nan in parsed YAML, else None (iterative)."""
+    stack: list[tuple[str, Any]] = [(path, data)]
+    while stack:
+        key, value = stack.pop()
+        if isinstance(value, float) and not math.isfinite(value):
+            return key, value
+        if isinstance(value, dict):
+            stack.extend((f"{key}.{k}" if key else str(k), v) for k, v in reversed(list(value.items())))
+        elif isinstance(value, list):
+            stack.extend((f"{key}[{i}]", v) for i, v in reversed(list(enumerate(value))))
+    return None
+
+
+def _with_line(exc: ConfigError, path: Path) -> ConfigError:
+    from config.files import located
+
+    return located(exc, source=path)
 
 
 @dataclass(frozen=True)
@@ -275,9 +387,10 @@ class _Recorded:
     indices: Any
 
 
-def _run_geometry(header: dict[str, Any]) -> Geometry:
+def _run_geometry(header: dict[str, Any]) -> Any:
     """The arm geometry recorded in a run's header (the config snapshot), else the default."""
     from config.schema import build
+    from controller.arm import Geometry
 
     arm = (header.get("config") or {}).get("arm") or {}
     try:
@@ -287,6 +400,14 @@ def _run_geometry(header: dict[str, Any]) -> Geometry:
 
 
 # --------------------------------------------------------------------------- argument parsing
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser that raises :class:`UsageError` instead of printing and exiting, so a
+    usage error becomes an Outcome like every other (an envelope with --json)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise UsageError(f"{message}\n{self.format_usage().strip()}")
+
 
 def positive_seconds(text: str) -> float:
     """An argparse type: a finite number of seconds > 0 (nan, inf, 0 and negatives are usage errors)."""
@@ -299,13 +420,28 @@ def positive_seconds(text: str) -> float:
     return value
 
 
+def bounded_int(low: int, high: int) -> Callable[[str], int]:
+    """An argparse type: a whole number in [low, high] (e.g. a seed numpy accepts)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text!r}: give a whole number from {low} to {high}")
+        return value
+    parse.__name__ = "whole number"
+    return parse
+
+
 def _common_options(defaults: bool) -> argparse.ArgumentParser:
     """--socket, --json, --timeout, accepted before and after the command.  The copy on the
     subcommands suppresses its defaults so that it never overwrites a value given before."""
-    common = argparse.ArgumentParser(add_help=False)
+    common = _Parser(add_help=False)
     kw: dict[str, Any] = {} if defaults else {"default": argparse.SUPPRESS}
     common.add_argument("--socket", help="daemon socket (default $SCORBOT_SOCKET, else the standard places)", **kw)
-    common.add_argument("--json", action="store_true", help="machine-readable output", **kw)
+    common.add_argument("--json", action="store_true", help="one JSON envelope {ok, code, message, data} on stdout",
+                        **kw)
     common.add_argument("--timeout", type=positive_seconds, help="seconds to wait for each reply (default 10)",
                         **(kw or {"default": 10.0}))
     return common
@@ -313,13 +449,17 @@ def _common_options(defaults: bool) -> argparse.ArgumentParser:
 
 def build_parser() -> argparse.ArgumentParser:
     common = _common_options(defaults=False)
-    p = argparse.ArgumentParser(prog="scorbotctl", parents=[_common_options(defaults=True)],
-                                description="Operate scorbotd (see docs/operations.md).")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = _Parser(prog="scorbotctl", parents=[_common_options(defaults=True)],
+                description="Operate scorbotd (see docs/operations.md).")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     for name, text in (("status", "state, pose, faults, loop timing"), ("start", "power on and hold the pose"),
                        ("stop", "controlled stop (from ENABLED: power off)"), ("reset", "clear latched faults"),
-                       ("estop", "emergency stop now"), ("runs", "list recorded runs")):
+                       ("estop", "emergency stop now")):
         sub.add_parser(name, parents=[common], help=text)
+    runs = sub.add_parser("runs", parents=[common], help="list recorded runs (--prune: delete old ones)")
+    runs.add_argument("--prune", action="store_true", help="delete all runs but the newest --keep "
+                      "(never the one being recorded)")
+    runs.add_argument("--keep", type=bounded_int(1, 10000), default=20, help="runs --prune keeps (default 20)")
     home = sub.add_parser("home", parents=[common], help="home every joint on its switch")
     home.add_argument("--wait", action="store_true", help="wait until homing ends")
     run = sub.add_parser("run", parents=[common], help="track a trajectory")
@@ -328,42 +468,58 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--wait", action="store_true", help="wait for the end; print the indices beside Table 1")
     watch = sub.add_parser("watch", parents=[common], help="live status until Ctrl-C")
     watch.add_argument("--interval", type=positive_seconds, default=0.25, help="seconds between updates")
-    watch.add_argument("--count", type=int, default=None, help="stop after this many updates")
+    watch.add_argument("--count", type=bounded_int(1, 10**9), default=None, help="stop after this many updates")
     rep = sub.add_parser("report", parents=[common], help="indices and figures of a recorded run")
     rep.add_argument("run", help="a run directory, or a run's name from scorbotctl runs")
     rep.add_argument("--out", help="folder for the figures")
     sim = sub.add_parser("simulate", parents=[common], help="run a scenario offline (no daemon)")
     sim.add_argument("--scenario", default="paper", help="a shipped trajectory name or a YAML file")
     sim.add_argument("--controller", choices=protocol.CONTROLLERS, default="dhp")
-    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--seed", type=bounded_int(0, 2**32 - 1), default=0, help="0 .. 2^32-1 (numpy's range)")
     sim.add_argument("--realism", action="store_true", help="sensor noise, estimated velocity, delay, wrong model")
     sim.add_argument("--report", help="folder for the run and its figures")
     sim.add_argument("--config", help="deployment file for the arm and controllers (default: loopback)")
     return p
 
 
-COMMANDS: dict[str, Callable[[Ctl], int]] = {
+COMMANDS: dict[str, Callable[[Ctl], Outcome]] = {
     "status": Ctl.status, "start": Ctl.simple, "stop": Ctl.simple, "reset": Ctl.simple, "estop": Ctl.simple,
     "home": Ctl.simple, "run": Ctl.run, "watch": Ctl.watch, "runs": Ctl.runs, "report": Ctl.report,
     "simulate": Ctl.simulate,
 }
 
 
+def show(outcome: Outcome, *, as_json: bool, command: str, out: TextIO, err: TextIO) -> int:
+    """Print an outcome (the envelope with --json, else text or the error) and return its exit code."""
+    if as_json and not outcome.streamed:
+        print(json.dumps(protocol.plain_json(outcome.envelope()), indent=2), file=out)
+    elif outcome.streamed:
+        pass
+    elif outcome.ok:
+        print(outcome.text or outcome.message or "ok", file=out)
+    else:
+        print(f"scorbotctl: {command} {outcome.code}: {outcome.message}", file=err)
+    return exit_code(outcome.code)
+
+
 def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: TextIO | None = None) -> int:
     out, err = out or sys.stdout, err or sys.stderr
+    argv = list(sys.argv[1:] if argv is None else argv)
+    as_json = "--json" in argv
     try:
         args = build_parser().parse_args(argv)
-    except SystemExit as exc:                 # argparse has printed the usage error
+    except UsageError as exc:
+        return show(Outcome.error(USAGE, str(exc)), as_json=as_json, command="usage", out=out, err=err)
+    except SystemExit as exc:                 # --help has printed its text
         return EXIT_OK if exc.code == 0 else EXIT_USAGE
     ctl = Ctl(args, out, err)
     try:
-        return COMMANDS[args.command](ctl)
+        outcome = COMMANDS[args.command](ctl)
     except DaemonUnreachable as exc:
-        print(f"scorbotctl: {exc}", file=err)
-        return EXIT_USAGE
+        outcome = Outcome.error(UNREACHABLE, str(exc))
     except KeyboardInterrupt:
-        print(f"\nscorbotctl: {args.command} interrupted (the daemon carries on; scorbotctl stop to stop)", file=err)
-        return EXIT_REFUSED
+        outcome = Outcome.error(INTERRUPTED, f"{args.command} interrupted (the daemon carries on; scorbotctl "
+                                "stop to stop)")
     except BrokenPipeError:
         # The reader went away (`scorbotctl status | head`): not an error of ours.  Point stdout
         # at /dev/null so the interpreter's final flush does not raise again.
@@ -373,6 +529,10 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: Text
         return EXIT_OK
     finally:
         ctl.close()
+    try:
+        return show(outcome, as_json=args.json, command=args.command, out=out, err=err)
+    except BrokenPipeError:
+        return EXIT_OK
 
 
 if __name__ == "__main__":

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from controller.indices import QualityIndices, format_comparison
+if TYPE_CHECKING:        # imported where used: numpy stays out of `scorbotctl estop` (bench/cli_startup.py)
+    from controller.indices import QualityIndices
 
 
 def _deg(values: Sequence[float | None] | None) -> str:
@@ -75,19 +76,46 @@ def progress_bar(fraction: float, label: str = "", width: int = 30) -> str:
 
 
 def format_runs(runs: Sequence[Mapping[str, Any]]) -> str:
-    """One row per run directory (``RunSummary.to_dict()`` plus ``name``), oldest first."""
+    """One row per run directory (``RunSummary.to_dict()`` plus ``name``), oldest first.  A
+    homing's record (trajectory "homing") is labelled as such: it is where each switch was found,
+    kept to diagnose homing, not a tracking run."""
     if not runs:
         return "no runs recorded yet"
-    rows = [f"{'run':<44} {'trajectory':<12} {'ctrl':<5} {'end':<16} {'samples':>8}"]
+    rows = [f"{'run':<44} {'kind':<8} {'trajectory':<12} {'ctrl':<5} {'end':<16} {'samples':>8}"]
     for r in runs:
         samples = r.get("samples")
-        rows.append(f"{str(r.get('name')):<44} {str(r.get('trajectory')):<12} {str(r.get('controller')):<5} "
+        homing = r.get("trajectory") == "homing"
+        rows.append(f"{str(r.get('name')):<44} {'homing' if homing else 'tracking':<8} "
+                    f"{'-' if homing else str(r.get('trajectory')):<12} {'-' if homing else str(r.get('controller')):<5} "
                     f"{str(r.get('end_reason') or 'unfinished'):<16} {'-' if samples is None else samples:>8}")
     return "\n".join(rows)
 
 
-def format_result(result: Mapping[str, Any]) -> str:
-    """How a run ended and, if it tracked, the 12 indices beside the article's Table 1."""
+def format_prune(data: Mapping[str, Any]) -> str:
+    """What ``scorbotctl runs --prune`` removed and kept."""
+    removed = list(data.get("removed") or [])
+    text = f"removed {len(removed)} run(s), kept {data.get('kept', 0)} (the newest {data.get('keep')})"
+    return text + "".join(f"\n  removed {name}" for name in removed)
+
+
+#: What "ours" is in the comparison with Table 1, by driver: the loopback driver is a simulation.
+_MEASURED_BY = {"loopback": "a simulation (the loopback driver's plant model, in real time)",
+                "scorbot-serial": "a measurement on this arm (serial box)",
+                "daq-can": "a measurement on this arm (CAN DAQ)"}
+
+
+def ours_from(driver: str | None = None, *, offline: bool = False, realism: bool = False) -> str:
+    """Where the "ours" column of a comparison comes from, in words (see format_comparison)."""
+    if offline:
+        text = "an offline simulation on the simulated clock (no daemon)"
+    else:
+        text = _MEASURED_BY.get(str(driver), "this run")
+    return text + (", with realism (noise, estimated velocity, delay, wrong model)" if realism else "")
+
+
+def format_result(result: Mapping[str, Any], driver: str | None = None) -> str:
+    """How a run ended and, if it tracked, the 12 indices beside the article's Table 1
+    (``driver``: the daemon's, to say whether "ours" is a simulation or a measurement)."""
     head = (f"run {result.get('trajectory')} with {result.get('controller')}: {result.get('end_reason')} "
             f"({result.get('samples', 0)} samples)")
     if result.get("run_dir"):
@@ -95,9 +123,12 @@ def format_result(result: Mapping[str, Any]) -> str:
     indices = result.get("indices")
     if not indices:
         return head + "\n(no trajectory samples: no quality indices)"
-    return head + "\n" + format_comparison(QualityIndices.from_dict(indices), str(result.get("controller")))
+    from controller.indices import QualityIndices, format_comparison
+
+    return head + "\n" + format_comparison(QualityIndices.from_dict(indices), str(result.get("controller")),
+                                            ours_from=ours_from(driver))
 
 
-def metrics_json(indices: QualityIndices) -> dict[str, list[float]]:
+def metrics_json(indices: "QualityIndices") -> dict[str, list[float]]:
     """The ``metrics`` object of ``scorbotctl simulate --json``."""
     return {name: [float(v) for v in values] for name, values in indices.as_dict().items()}

@@ -38,6 +38,7 @@ COMMANDS: dict[str, frozenset[str]] = {
     "ping": frozenset(),
     "status": frozenset(),
     "runs": frozenset({"limit"}),
+    "prune": frozenset({"keep"}),
     "start": frozenset(),
     "stop": frozenset(),
     "home": frozenset(),
@@ -194,6 +195,10 @@ def _check_args(cmd: str, args: Mapping[str, Any], rid: Any) -> None:
         ctrl = args.get("controller")
         if ctrl is not None and ctrl not in CONTROLLERS:
             raise ProtocolError(BAD_REQUEST, f"run: 'controller' must be one of {', '.join(CONTROLLERS)}", rid)
+    if cmd == "prune":
+        keep = args.get("keep")
+        if isinstance(keep, bool) or not isinstance(keep, int) or not 1 <= keep <= 10000:
+            raise ProtocolError(BAD_REQUEST, "prune: 'keep' must be a whole number from 1 to 10000", rid)
     if cmd == "runs" and "limit" in args:
         limit = args["limit"]
         if isinstance(limit, bool) or not isinstance(limit, int) or not 1 <= limit <= 10000:

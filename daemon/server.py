@@ -89,6 +89,8 @@ class CommandHandler:
             return Reply(True, protocol.OK, "", self._status_dict(), request.id)
         if request.cmd == "runs":
             return Reply(True, protocol.OK, "", {"runs": self._runs(request.args.get("limit", 50))}, request.id)
+        if request.cmd == "prune":
+            return self._prune(request, peer)
         if request.cmd == "run":
             return self._run(request, peer)
         return self._submit(OperatorRequest(request.cmd, peer_uid=peer.uid, source="socket"), request, peer)
@@ -114,6 +116,24 @@ class CommandHandler:
 
         return [_run_entry(r) for r in list_runs(self.run_root)][-limit:]
 
+    def _prune(self, request: Request, peer: Peer) -> Reply:
+        from daemon.run_retention import prune_runs
+
+        keep = request.args["keep"]
+        if self.run_root is None:
+            return Reply(True, protocol.OK, "no run directory: nothing to prune", {"removed": [], "kept": 0,
+                                                                                  "keep": keep, "failed": []},
+                         request.id)
+        run = self.loop.status().run
+        result = prune_runs(self.run_root, keep, active=run.run_dir if run is not None else None)
+        log.info("runs_pruned", peer_uid=peer.uid, removed=len(result.removed), kept=result.kept,
+                 failed=list(result.failed))
+        data = result.to_dict(keep)
+        if result.failed:
+            return Reply(False, protocol.INTERNAL, f"could not remove {len(result.failed)} run(s): "
+                         f"{'; '.join(result.failed)}", data, request.id)
+        return Reply(True, protocol.OK, f"removed {len(result.removed)} run(s), kept {result.kept}", data, request.id)
+
     def _run(self, request: Request, peer: Peer) -> Reply:
         from config.loader import load_trajectory, shipped_trajectory_path, trajectory_from_mapping
 
@@ -126,7 +146,10 @@ class CommandHandler:
         except TrajectoryLimitError as exc:
             return Reply.error(protocol.REFUSED, f"the trajectory breaks the arm's limits: {exc}; "
                                "edit the trajectory file and try again", request.id)
-        except (ConfigError, ValueError) as exc:
+        except ConfigError as exc:        # the key path lets scorbotctl name the line in its file
+            return Reply.error(protocol.BAD_REQUEST, f"bad trajectory: {exc}", request.id,
+                               data={"error": {"key": exc.key, "value": exc.value, "allowed": exc.allowed}})
+        except ValueError as exc:
             return Reply.error(protocol.BAD_REQUEST, f"bad trajectory: {exc}", request.id)
         controller = request.args.get("controller") or "dhp"
         op = OperatorRequest("run", trajectory=traj, controller=controller, peer_uid=peer.uid, source="socket")

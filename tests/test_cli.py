@@ -117,8 +117,8 @@ def test_refusals_in_the_wrong_state_say_what_to_do(daemon: Daemon, short_file: 
     assert code == 1 and "refused" in err and "scorbotctl start" in err
     code, _, err = ctl(daemon, "home")
     assert code == 1 and "scorbotctl start" in err
-    code, _, err = ctl(daemon, "reset")
-    assert code == 1 and err
+    code, out, _ = ctl(daemon, "reset")          # nothing latched: the wanted state holds
+    assert code == 0 and "nothing to reset" in out
 
 
 def test_bad_usage_exits_2(daemon: Daemon, tmp_path: Path) -> None:
@@ -192,8 +192,10 @@ def test_fuzzed_socket_input_leaves_the_daemon_and_its_loop_running(daemon: Daem
 def test_simulate_json_has_exactly_the_documented_keys() -> None:
     code, out, err = ctl(None, "simulate", "--scenario", "paper", "--controller", "pd", "--json")
     assert code == 0, err
-    data = json.loads(out)
-    assert set(data) == {"scenario", "controller", "seed", "steps", "sim_time_s", "wall_s", "metrics"}
+    envelope = json.loads(out)
+    assert set(envelope) == {"ok", "code", "message", "data"} and envelope["ok"] is True
+    data = envelope["data"]
+    assert set(data) == {"scenario", "controller", "seed", "realism", "steps", "sim_time_s", "wall_s", "metrics"}
     assert set(data["metrics"]) == {"e_max", "e_rmse", "s_max", "s_rmse"}
     assert all(len(v) == 3 for v in data["metrics"].values())
 
@@ -218,10 +220,10 @@ def test_format_helpers() -> None:
 
 
 @pytest.mark.parametrize("value", ["nan", "-1", "inf", "0", "soon"])
-def test_timeout_and_interval_take_only_finite_positive_seconds(value: str, capsys: pytest.CaptureFixture) -> None:
+def test_timeout_and_interval_take_only_finite_positive_seconds(value: str) -> None:
     for argv in (["--timeout", value, "status"], ["status", "--timeout", value], ["watch", "--interval", value]):
-        assert ctl(None, *argv)[0] == 2
-        usage = capsys.readouterr().err
+        code, _, usage = ctl(None, *argv)
+        assert code == 2
         assert "usage: scorbotctl" in usage and repr(value) in usage and "Traceback" not in usage
     assert cli.build_parser().parse_args(["--timeout", "2.5", "status"]).timeout == 2.5
 
@@ -233,3 +235,102 @@ def test_run_reads_a_file_itself_and_refuses_a_fifo(tmp_path: Path) -> None:
     os.mkfifo(fifo)                      # reading it would block scorbotctl for ever
     code, _, err = ctl(None, "run", str(fifo), socket=tmp_path / "never.sock")
     assert code == 2 and str(fifo) in err and "a FIFO" in err
+
+
+# --------------------------------------------------------------------------- one envelope, idempotent exits
+
+def envelope(out: str) -> dict:
+    data = json.loads(out)                                  # exactly one JSON document on stdout
+    assert set(data) == {"ok", "code", "message", "data"}, data
+    return data
+
+
+def test_the_wanted_state_already_holding_is_success_with_a_message_saying_so(daemon: Daemon) -> None:
+    assert daemon.status()["state"] == "DISABLED"
+    code, out, _ = ctl(daemon, "stop")
+    assert code == 0 and "already DISABLED" in out
+    assert ctl(daemon, "start")[0] == 0
+    code, out, _ = ctl(daemon, "start", "--json")
+    env = envelope(out)
+    assert code == 0 and env["ok"] and "already ENABLED" in env["message"] and env["data"]["changed"] is False
+    first, second = ctl(daemon, "estop", "--json"), ctl(daemon, "estop", "--json")
+    assert first[0] == second[0] == 0
+    assert "latched" in envelope(first[1])["message"] and "already in ESTOP" in envelope(second[1])["message"]
+    code, out, _ = ctl(daemon, "stop")
+    assert code == 0 and "already stopped" in out and "reset" in out
+    assert ctl(daemon, "reset")[0] == 0 and daemon.status()["state"] == "DISABLED"
+
+
+def test_run_wait_json_and_prune_are_envelopes(daemon: Daemon, short_file: Path) -> None:
+    assert ctl(daemon, "start")[0] == 0
+    code, out, err = ctl(daemon, "run", str(short_file), "--controller", "pd", "--wait", "--json")
+    env = envelope(out)
+    assert code == 0 and env["ok"] and env["code"] == "ok", err
+    assert env["data"]["end_reason"] == "finished" and set(env["data"]["indices"]) >= {"e_max", "s_rmse"}
+    assert "100%" in err                                    # the bar ends full when the run finished
+    assert ctl(daemon, "stop")[0] == 0
+    daemon.wait_until(lambda: daemon.status()["state"] == "DISABLED", "DISABLED after stop")
+    for n in range(3):                                      # older runs, as scorbotd writes them
+        old = daemon.run_dir / f"2000010{n + 1}-000000-paper-dhp"
+        old.mkdir()
+        (old / "header.json").write_text(json.dumps({"trajectory": "paper", "controller": "dhp"}))
+    (daemon.run_dir / "notes").mkdir()                      # not a run: never touched
+    before = envelope(ctl(daemon, "runs", "--json")[1])["data"]["runs"]
+    assert len(before) >= 4
+    code, out, _ = ctl(daemon, "runs", "--prune", "--keep", "1", "--json")
+    env = envelope(out)
+    assert code == 0 and env["data"]["kept"] == 1 and len(env["data"]["removed"]) == len(before) - 1
+    after = envelope(ctl(daemon, "runs", "--json")[1])["data"]["runs"]
+    assert [r["name"] for r in after] == [before[-1]["name"]]          # the newest survives
+    assert (daemon.run_dir / "notes").is_dir()
+
+
+def test_a_bad_file_run_names_the_file_and_line(daemon: Daemon) -> None:
+    path = ROOT / "tests" / "data" / "bad-unknown-key.yaml"
+    code, _, err = ctl(daemon, "run", str(path))           # found by the daemon in the content sent
+    assert code == 2 and f"{path}:8: repeats = 3: unknown key" in err, err
+
+
+def test_client_side_errors_are_envelopes_too(tmp_path: Path) -> None:
+    never = tmp_path / "never.sock"
+    code, out, err = ctl(None, "status", "--json", socket=never)
+    env = envelope(out)
+    assert code == 2 and env["code"] == "unreachable" and str(never) in env["message"] and err == ""
+    code, out, _ = ctl(None, "fly", "--json", socket=never)
+    assert code == 2 and envelope(out)["code"] == "usage"
+    code, out, _ = ctl(None, "run", str(tmp_path / "missing.yaml"), "--json", socket=never)
+    env = envelope(out)
+    assert code == 2 and env["code"] == "bad_file" and "missing.yaml" in env["message"]
+
+
+def test_an_infinite_duration_is_named_with_its_line_before_anything_is_sent(tmp_path: Path) -> None:
+    path = tmp_path / "inf.yaml"
+    path.write_text(SHORT.replace("{move_to: G, duration_s: 1.0}", "{move_to: G, duration_s: .inf}"))
+    code, _, err = ctl(None, "run", str(path), socket=tmp_path / "never.sock")   # no daemon needed
+    assert code == 2 and f"{path}:7: cycle[1].duration_s = inf: expected a finite number" in err, err
+
+
+def test_scorbotctl_refuses_an_alias_bomb_as_the_daemon_does(tmp_path: Path) -> None:
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]" for i in range(1, 9)]
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text("\n".join(lines) + "\n")
+    code, _, err = ctl(None, "run", str(bomb), socket=tmp_path / "never.sock")
+    assert code == 2 and str(bomb) in err and "aliases" in err
+
+
+@pytest.mark.parametrize("seed", ["-5", "4294967296", "x"])
+def test_simulate_seed_out_of_numpy_range_is_a_usage_error(seed: str) -> None:
+    code, out, err = ctl(None, "simulate", "--seed", seed)
+    assert code == 2 and "--seed" in err and "Traceback" not in err and out == ""
+
+
+def test_exit_codes_follow_the_documented_table() -> None:
+    assert cli.exit_code("ok") == 0
+    for code in ("refused", "internal", "not_finished", "interrupted", "failed"):
+        assert cli.exit_code(code) == 1, code
+    for code in ("usage", "bad_file", "unreachable", "bad_request", "bad_json", "unknown_command", "too_large"):
+        assert cli.exit_code(code) == 2, code
+    documented = (ROOT / "docs" / "operations.md").read_text()
+    for code in (*cli.CLIENT_CODES, "refused", "internal"):
+        assert f"`{code}`" in documented, code
