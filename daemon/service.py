@@ -69,6 +69,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(cfg.snapshot(), indent=2, default=str))
         return EXIT_OK
     if args.check:
+        from daemon.preflight import check_run_dir, device_problems
+
+        rd = check_run_dir(cfg.run_dir(), create=False)
+        problems = [*device_problems(cfg.driver, cfg.driver_options), *([rd.error] if rd.error else [])]
+        for text in [*problems, *([rd.warning] if rd.warning else [])]:
+            print(f"scorbotd: {text}", file=sys.stderr)
+        if problems:
+            print(f"scorbotd: configuration OK ({cfg.sources['entry']}, driver {cfg.driver}), but it cannot "
+                  "start as things are", file=sys.stderr)
+            return EXIT_RUNTIME
         print(f"scorbotd: configuration OK ({cfg.sources['entry']}, driver {cfg.driver})")
         return EXIT_OK
     from daemon import logging_setup
@@ -91,6 +101,13 @@ class Service:
         self._announce_lock = threading.Lock()
 
     def run(self) -> int:
+        from controller import jit
+        if jit.CACHE_DIR is None:
+            # Said before the imports below compile the kernels (seconds of silence otherwise).
+            log.warning("kernel_cache_unwritable", detail="no writable NUMBA_CACHE_DIR or controller/__pycache__: "
+                        "compiling the kernels now, a few seconds on every start")
+        else:
+            log.info("kernel_cache", path=str(jit.CACHE_DIR))
         from daemon.clock import RealClock
         from daemon.loop import ControlLoop
         from drivers.registry import create_driver
@@ -111,8 +128,17 @@ class Service:
         server = OperatorServer(cfg.socket_path(), handler, mode=svc.socket_mode_bits, group=svc.socket_group,
                                 max_clients=svc.max_clients, idle_timeout_s=svc.client_idle_timeout_s)
         self._install_signals(loop)
+        from daemon.preflight import check_run_dir
+
+        rd = check_run_dir(run_dir, create=True)   # blamed on the run directory, not on the socket
+        if rd.error:
+            log.error("run_dir_failed", path=str(run_dir), error=rd.error)
+            print(f"scorbotd: {rd.error}", file=sys.stderr)
+            loop.close()
+            return EXIT_CONFIG
+        if rd.warning:
+            log.warning("run_dir_not_writable", path=str(run_dir), detail=rd.warning)
         try:                                  # the socket first: a second daemon fails before the driver
-            run_dir.mkdir(parents=True, exist_ok=True)
             server.start()
         except OSError as exc:
             log.error("socket_failed", path=str(server.path), error=str(exc))
@@ -128,12 +154,6 @@ class Service:
             return EXIT_RUNTIME
         log.info("driver_open", driver=cfg.driver, period_s=cfg.loop.period_s, run_dir=str(run_dir),
                  config=cfg.sources.get("entry"))
-        from controller import jit
-        if jit.CACHE_DIR is None:
-            # Not an error: every start compiles the kernels in memory (a few seconds before READY).
-            log.warning("kernel_cache_unwritable", detail="no writable NUMBA_CACHE_DIR or controller/__pycache__")
-        else:
-            log.info("kernel_cache", path=str(jit.CACHE_DIR))
         return self._serve(loop, server)
 
     def _serve(self, loop: Any, server: OperatorServer) -> int:

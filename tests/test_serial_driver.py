@@ -75,7 +75,7 @@ def test_bad_options_are_value_errors_naming_the_option(options, named):
 
 def test_shipped_options_build_and_limit_u():
     opts = build_options(read_yaml(shipped("drivers/scorbot-serial.yaml")))
-    assert opts.port == "/dev/ttyACM0" and opts.watchdog_ms == 50
+    assert opts.port == "/dev/scorbot-box" and opts.watchdog_ms == 50
     d = ScorbotSerialDriver(ARM, opts)
     assert d.duty_permille((1.0, -1.0, 0.5)) == (417, -417, 208)  # 10 V of 24 V per u
     assert d.u_limit == ARM.limits.u_max  # 500 / 417 > 1: the arm's u_max stays the limit

@@ -46,6 +46,7 @@ def test_unit_verifies_without_warnings(tmp_path: Path) -> None:
 
 @pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed")
 def test_verify_would_catch_a_misspelled_setting(tmp_path: Path) -> None:
+    """(and, at debug level, one in a drop-in: see the drop-in test)"""
     copy = verifiable_copy(tmp_path)
     copy.write_text(copy.read_text().replace("WatchdogSec=", "WatchdogSecs="))
     proc = subprocess.run(["systemd-analyze", "verify", str(copy)], capture_output=True, text=True,
@@ -57,7 +58,9 @@ def test_unit_keeps_the_settings_the_daemon_relies_on() -> None:
     s = unit_settings(UNIT.read_text())
     assert s["Type"] == ["notify"] and s["Restart"] == ["on-failure"]
     assert float(s["WatchdogSec"][0].rstrip("s")) > 0
-    assert s["StartLimitIntervalSec"] and s["StartLimitBurst"]
+    # A box that appears late is retried for ever (no start limit), a bad configuration never.
+    assert s["StartLimitIntervalSec"] == ["0"] and "StartLimitBurst" not in s
+    assert s["RestartPreventExitStatus"] == ["2"] and float(s["RestartSec"][0].rstrip("s")) > 0
     assert s["User"] == ["scorbot"] and "dialout" in s["SupplementaryGroups"][0]
     assert s["RuntimeDirectory"] == ["scorbot"] and s["StateDirectory"] == ["scorbot"]
     assert s["LimitRTPRIO"] and s["LimitMEMLOCK"] == ["infinity"]
@@ -98,11 +101,69 @@ def test_sysusers_file_creates_the_user_in_dialout(tmp_path: Path) -> None:
     assert "Creating user 'scorbot'" in proc.stderr + proc.stdout
 
 
-def test_udev_rule_names_the_box_by_vid_pid() -> None:
+def test_udev_rules_match_only_our_devices_and_start_the_unit() -> None:
     rules = [ln for ln in (SYSTEMD / "99-scorbot.rules").read_text().splitlines() if ln and not ln.startswith("#")]
     box = [r for r in rules if 'SYMLINK+="scorbot-box"' in r]
-    assert len(box) == 1
-    assert re.search(r'ATTRS\{idVendor\}=="[0-9a-f]{4}"', box[0]) and re.search(r'ATTRS\{idProduct\}=="[0-9a-f]{4}"', box[0])
+    can = [r for r in rules if 'NAME="scorbotcan0"' in r]
+    assert len(box) == 1 and len(can) == 1
+    for rule in (box[0], can[0]):
+        assert re.search(r'ATTRS\{idVendor\}=="[0-9a-f]{4}"', rule) and re.search(r'ATTRS\{idProduct\}=="[0-9a-f]{4}"', rule)
+        # vid:pid alone is every Arduino Uno / every candleLight: the device's own serial too.
+        assert re.search(r'ATTRS\{serial\}=="[^"*?]+"', rule), rule
+        assert 'TAG+="systemd"' in rule and 'ENV{SYSTEMD_WANTS}+="scorbotd.service"' in rule
     for rule in rules:                       # every clause is KEY==value, KEY=value or KEY+=value
         for clause in rule.split(", "):
-            assert re.fullmatch(r'[A-Z]+(\{[a-zA-Z]+\})?(==|\+=|=)"[^"]*"', clause), clause
+            assert re.fullmatch(r'[A-Z]+(\{[a-zA-Z_]+\})?(==|\+=|=)"[^"]*"', clause), clause
+
+
+DROP_INS = sorted((SYSTEMD / "scorbotd.service.d").glob("*.conf"))
+
+
+def escaped_device_unit(path: str) -> str:
+    """`systemd-escape --path --suffix=device PATH`, by its rules for the names we use."""
+    return path.strip("/").replace("-", "\\x2d").replace("/", "-") + ".device"
+
+
+def test_each_drop_in_binds_the_unit_to_its_device() -> None:
+    devices = {"serial-box.conf": escaped_device_unit("/dev/scorbot-box"),
+               "can-daq.conf": escaped_device_unit("/sys/subsystem/net/devices/scorbotcan0")}
+    assert [p.name for p in DROP_INS] == sorted(devices)
+    for path in DROP_INS:
+        s = unit_settings(path.read_text())
+        assert s["BindsTo"] == [devices[path.name]] and s["After"] == [devices[path.name]], path.name
+
+
+def test_every_after_has_a_dependency_that_pulls_the_unit_in() -> None:
+    """After= only orders: without Wants=/Requires=/BindsTo= of the same unit it does nothing
+    when that unit is not started anyway (the old After=systemd-udev-settle.service)."""
+    for text in (UNIT.read_text(), *(p.read_text() for p in DROP_INS)):
+        s = unit_settings(text)
+        pulled = {u for key in ("Wants", "Requires", "BindsTo") for v in s.get(key, []) for u in v.split()}
+        for after in (u for v in s.get("After", []) for u in v.split()):
+            assert after in pulled, after
+
+
+def test_the_serial_config_opens_the_udev_name_by_default() -> None:
+    from config.files import read_yaml, shipped
+
+    rule = next(r for r in (SYSTEMD / "99-scorbot.rules").read_text().splitlines() if "SYMLINK+=" in r)
+    name = re.search(r'SYMLINK\+="([^"]+)"', rule).group(1)
+    assert read_yaml(shipped("drivers/scorbot-serial.yaml"))["port"] == f"/dev/{name}"
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze is not installed")
+@pytest.mark.parametrize("drop_in", DROP_INS, ids=lambda p: p.name)
+def test_unit_with_each_drop_in_verifies_without_warnings(tmp_path: Path, drop_in: Path) -> None:
+    copy = verifiable_copy(tmp_path)
+    (tmp_path / "scorbotd.service.d").mkdir()
+    (tmp_path / "scorbotd.service.d" / drop_in.name).write_text(drop_in.read_text())
+    # systemd 252 reports a drop-in's parse problems only at debug level: read them there.
+    proc = subprocess.run(["systemd-analyze", "verify", str(copy)], capture_output=True, text=True, timeout=60,
+                          cwd=tmp_path, env={"SYSTEMD_LOG_LEVEL": "debug", "PATH": "/usr/bin:/bin"})
+    assert proc.returncode == 0, proc.stderr
+    out = proc.stderr + proc.stdout
+    assert f"scorbotd.service.d/{drop_in.name}" in out                    # it was loaded
+    # (the unit itself is checked at the normal level above; at debug level this libseccomp
+    # also lists system calls of the @system-service group it does not know)
+    problems = [ln for ln in out.splitlines() if re.search(rf"scorbotd\.service\.d/{re.escape(drop_in.name)}:\d+:", ln)]
+    assert problems == [], problems

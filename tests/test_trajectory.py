@@ -20,8 +20,10 @@ ARM = build(ArmConfig, read_yaml(shipped("arm/scorbot-er4pc.yaml")), source="arm
 
 
 def load(name: str) -> tr.Trajectory:
-    path = DATA / name
-    return tr.from_mapping(read_yaml(path), source=str(path), geometry=ARM.geometry)
+    """A test file through config.loader (which adds the line of the key to an error)."""
+    from config.loader import load_trajectory
+
+    return load_trajectory(DATA / name, geometry=ARM.geometry)
 
 
 def finite_difference(traj: tr.Trajectory, t: float, eps: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:

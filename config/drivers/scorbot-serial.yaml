@@ -2,7 +2,7 @@
 # The Scorbot serial box, protocol v1 of shared/design/protocols.md section 1.  Every key but
 # port is optional; an unknown key is an error naming it.  For the emulator, run
 # `scorbot-box-emulator --box duty_permille_per_u=417` and set port to the path it prints.
-port: /dev/ttyACM0             # device path, /dev/serial/by-id/..., or any pyserial URL
+port: /dev/scorbot-box         # the udev rule's name (systemd/99-scorbot.rules); a device path or pyserial URL
 baudrate: 1000000              # UART 8N1 (a USB CDC-ACM box ignores it)
 reply_timeout_s: 0.003         # deadline of one reply within the cycle [s]
 open_timeout_s: 0.5            # open(): deadline of INFO after HELLO (a USB box may still boot) [s]

@@ -7,7 +7,7 @@ description: Scorbot-ER 4pc on the serial box (/dev/scorbot-box)
 arm: ../arm/scorbot-er4pc.yaml
 driver:
   name: scorbot-serial
-  options: ../drivers/scorbot-serial.yaml   # set port: /dev/scorbot-box (the udev rule's name)
+  options: ../drivers/scorbot-serial.yaml   # port: /dev/scorbot-box (the udev rule's name)
 controllers:
   pd: ../controllers/pd.yaml
   dhp: ../controllers/dhp.yaml
