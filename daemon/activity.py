@@ -170,7 +170,8 @@ class Activity:
             if self._following_error(ref, now):
                 continue
             u_ctrl = floats3(out.u)
-            lim = self._limits.apply(u_ctrl, self._measured.q, self._measured.qd, self._measured.homed)
+            lim = self._limits.apply(u_ctrl, self._measured.q, self._measured.qd, self._measured.homed,
+                                     self._measured.qd_resolution)
             if lim.nonfinite is not None:
                 self._fault("nonfinite_output", f"joint {lim.nonfinite} u = {u_ctrl[lim.nonfinite - 1]!r}", now,
                             joint=lim.nonfinite)

@@ -5,8 +5,11 @@ In order, per joint (limits from ``ArmConfig.limits``):
 1. soft position limits: a homed joint beyond its soft limit gets no drive pushing it further out
    (the component of u pointing outward is removed); a breach by more than
    ``SafetyConfig.soft_limit_margin_rad`` *while moving outward* faster than
-   ``soft_limit_deadband_rad_s`` is reported (the loop makes it a category-1 fault; the deadband
-   keeps the velocity noise of an arm resting on its end stop from counting as motion);
+   ``soft_limit_deadband_rad_s`` plus the velocity one encoder count makes over the sample
+   interval (``qd_resolution``) is reported (the loop makes it a category-1 fault).  Both keep
+   the velocity noise of an arm at rest from counting as motion: a count flickering at a 5 ms
+   sample interval (a real-clock cycle soon after a late one) reads 0.031 rad/s on the shoulder,
+   above the 0.02 rad/s deadband alone, which faulted an arm resting on its end stop;
 2. velocity limit: above ``velocity_limit_factor * v_max`` the drive pushing the joint faster in
    its direction of motion is removed;
 3. saturation to the driver's ``u_limit``;
@@ -54,7 +57,9 @@ class LimitChain:
         self._v_cap = tuple(safety.velocity_limit_factor * v for v in limits.v_max_rad_s)
 
     def apply(self, u: Sequence[float], q: Sequence[float], qd: Sequence[float],
-              homed: Sequence[bool]) -> LimitResult:
+              homed: Sequence[bool], qd_resolution: Sequence[float] = (0.0, 0.0, 0.0)) -> LimitResult:
+        """``qd_resolution``: per joint, the velocity of one encoder count over the last sample
+        interval [rad/s] (0 for a measured velocity), added to the deadband of the breach check."""
         deadband = self.safety.soft_limit_deadband_rad_s
         q, qd = floats3(q), floats3(qd)
         q_max, q_min, q_max_b, q_min_b = self._q_max, self._q_min, self._q_max_breach, self._q_min_breach
@@ -77,12 +82,12 @@ class LimitChain:
                 if qj > q_max[j]:
                     if v > 0.0:
                         v, pos_l[j] = 0.0, True
-                    if qj > q_max_b[j] and qdj > deadband and breach is None:
+                    if qj > q_max_b[j] and qdj > deadband + qd_resolution[j] and breach is None:
                         breach = j + 1
                 elif qj < q_min[j]:
                     if v < 0.0:
                         v, pos_l[j] = 0.0, True
-                    if qj < q_min_b[j] and qdj < -deadband and breach is None:
+                    if qj < q_min_b[j] and qdj < -(deadband + qd_resolution[j]) and breach is None:
                         breach = j + 1
             # 2. velocity: no drive that makes an over-speed joint faster.
             if abs(qdj) > v_cap[j] and v * qdj > 0.0:

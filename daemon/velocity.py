@@ -26,6 +26,8 @@ class VelocityEstimator:
         self.filter_hz = filter_hz
         self._q_prev: list[float] | None = None
         self._qd = [0.0, 0.0, 0.0]
+        #: The time step [s] the last estimate was differentiated over (None: passed through or no history).
+        self.last_dt_s: float | None = None
 
     def reset(self, joints: Sequence[int] | None = None) -> None:
         """Forget the history (all joints, or the 0-based ``joints`` whose zero just moved)."""
@@ -43,13 +45,16 @@ class VelocityEstimator:
         if qd_measured is not None:
             self._q_prev = qa
             self._qd = [float(v) for v in qd_measured]
+            self.last_dt_s = None
             return np.array(self._qd)
         if self._q_prev is None:
             self._q_prev = qa
+            self.last_dt_s = None
             return np.array(self._qd)
         dt = dt_s
         if not (dt > 0.0) or dt > 100.0 * self.nominal_dt_s:
             dt = self.nominal_dt_s   # a device clock that wrapped, stood still or jumped
+        self.last_dt_s = dt
         raw = [(a - b) / dt for a, b in zip(qa, self._q_prev)]
         raw = [r if math.isfinite(r) else 0.0 for r in raw]   # a joint just re-zeroed has no history
         if self.filter_hz > 0.0:

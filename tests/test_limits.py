@@ -114,3 +114,41 @@ def test_the_chain_gives_exactly_what_the_per_joint_reference_gives(u, q, qd, ho
     r, ref = CHAIN.apply(u, q, qd, homed), _reference_chain(u, q, qd, homed)
     assert r == ref and repr(r) == repr(ref)
     assert all(type(v) is float for v in r.u)
+
+
+def test_one_encoder_count_over_a_short_sample_is_not_outward_motion():
+    """The spurious soft_limit fault of an arm resting on the shoulder stop ("joint 2 at -0.6109
+    rad moving outward"): one count of joint 2 (1/6503.6 rad) flickering over a 5 ms sample
+    interval reads 0.031 rad/s, above the deadband.  The count's own velocity widens the deadband."""
+    at_stop = (0.0, LIM.hard_min_rad[1], 0.0)
+    one_count_5ms = (1.0 / 6503.6) / 0.005
+    homed = (True, True, True)
+    assert CHAIN.apply((0, 0, 0), at_stop, (0, -one_count_5ms, 0), homed).soft_limit_breach == 2   # deadband alone
+    resolution = (0.0, one_count_5ms, 0.0)
+    assert CHAIN.apply((0, 0, 0), at_stop, (0, -one_count_5ms, 0), homed, resolution).soft_limit_breach is None
+    # Real outward motion still faults: the deadband plus one count per sample, exceeded.
+    fast = -(SafetyConfig().soft_limit_deadband_rad_s + one_count_5ms) * 1.1
+    assert CHAIN.apply((0, 0, 0), at_stop, (0, fast, 0), homed, resolution).soft_limit_breach == 2
+
+
+def test_an_arm_resting_on_its_stop_does_not_fault_when_a_count_flickers():
+    """In the loop: the arm rests on the shoulder stop, powered and holding, at a 5 ms period;
+    the encoder reads one count more, then back (either way round).  No soft_limit fault."""
+    from support.daemon_rig import DaemonRig
+    from daemon.loop import LoopConfig
+    from daemon.safety import State
+
+    for sign in (1, -1):
+        rig = DaemonRig(absolute=True, initial_q=(0.0, LIM.hard_min_rad[1], -0.9), report_velocity=False,
+                        loop=LoopConfig(gc_freeze=False, period_s=0.005))
+        try:
+            rig.cycles(100)
+            assert rig.request("start").ok
+            rig.cycles(50)
+            rig.sim.faults.jump(2, sign)
+            rig.cycles(1)
+            rig.sim.faults.jump(2, -sign)
+            rig.cycles(5)
+            assert rig.state is State.ENABLED and rig.loop.status().faults == (), rig.loop.status().faults
+        finally:
+            rig.close()
