@@ -69,3 +69,21 @@ def _percentile(s: np.ndarray, m: int, q: float) -> list[float]:
         diff = b - a
         out.append(b - diff * (1 - gamma) if gamma >= 0.5 else a + diff * gamma)
     return out
+
+
+def run_timing(lateness_s: np.ndarray, exec_s: np.ndarray, period_s: float | None) -> dict[str, float | int]:
+    """The loop timing of one recorded run (result.json's ``loop_timing``): how many cycles,
+    wake-up lateness and execution time p50/p99/max [s] (np.percentile, "linear"), and, given
+    the period, the cycles that woke a whole period late (a deadline missed) and that ran
+    longer than the period (overruns)."""
+    n = int(min(len(lateness_s), len(exec_s)))
+    out: dict[str, float | int] = {"cycles": n}
+    if n == 0:
+        return out
+    (l50, l99), (e50, e99) = np.percentile(np.stack([lateness_s[:n], exec_s[:n]]), [50, 99], axis=1).T.tolist()
+    out.update({"lateness_p50_s": l50, "lateness_p99_s": l99, "lateness_max_s": float(np.max(lateness_s[:n])),
+                "exec_p50_s": e50, "exec_p99_s": e99, "exec_max_s": float(np.max(exec_s[:n]))})
+    if period_s:
+        out.update({"period_s": float(period_s), "late_cycles": int(np.count_nonzero(lateness_s[:n] >= period_s)),
+                    "overruns": int(np.count_nonzero(exec_s[:n] > period_s))})
+    return out

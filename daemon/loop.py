@@ -95,13 +95,16 @@ class ControlLoop:
         clock: :class:`~daemon.clock.RealClock` (service) or :class:`~daemon.clock.SimClock`.
         run_root: where run directories go (None: no files).
         config_snapshot: the whole config as plain data, copied into every run's header.json.
+        realism: what a simulation changed to be realistic (noise, delays, a wrong model: see
+            daemon.simulate.REALISM), recorded as header.json's ``realism`` (false: none).
         keep_telemetry: also keep every session's records in memory (``last_session``);
             ``scorbotctl simulate`` uses it, the service does not.
     """
 
     def __init__(self, *, arm: ArmConfig, driver: Driver, controllers: ControllersConfig, loop: LoopConfig,
                  safety: SafetyConfig, clock: Clock, run_root: Path | None,
-                 config_snapshot: dict | None = None, keep_telemetry: bool = False) -> None:
+                 config_snapshot: dict | None = None, keep_telemetry: bool = False,
+                 realism: dict | None = None) -> None:
         if abs(clock.period_s - loop.period_s) > 1e-12:
             raise ValueError(f"clock period {clock.period_s} s differs from loop.period_s {loop.period_s} s")
         self.arm, self.driver, self.controllers = arm, driver, controllers
@@ -128,7 +131,7 @@ class ControlLoop:
         self.writer_errors = self._writer.errors
         self._sessions = Sessions(self._writer, {"seed": loop.seed, "period_s": self.h, "driver": driver.name,
                                                  "model_param_scale": loop.model_param_scale,
-                                                 "config": self.config_snapshot},
+                                                 "realism": realism or False, "config": self.config_snapshot},
                                   keep=keep_telemetry, block_when_full=not clock.sleeps)
         self._cycle = 0
         self._opened = False

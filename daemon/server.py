@@ -33,6 +33,7 @@ from controller.trajectory import TrajectoryLimitError
 from daemon import protocol
 from daemon.operator import OperatorReply, OperatorRequest
 from daemon.protocol import Reply, Request
+from daemon.thread_names import named
 
 log = structlog.get_logger("scorbotd.server")
 
@@ -255,7 +256,8 @@ class OperatorServer:
             sock.close()
             raise
         self._listener = sock
-        self._thread = threading.Thread(target=self._accept_loop, name="scorbotd-socket", daemon=True)
+        self._thread = threading.Thread(target=named(self._accept_loop, "socket-accept"), name="scorbotd-socket",
+                                        daemon=True)
         self._thread.start()
         log.info("socket_listening", path=str(self.path), mode=oct(self.mode), group=self.group)
 
@@ -358,7 +360,8 @@ class OperatorServer:
                 pass
             _shutdown(conn)
             return
-        threading.Thread(target=serve, args=(conn,), name="scorbotd-client", daemon=True).start()
+        os_name = "socket-client" if serve == self._serve else "socket-reserved"
+        threading.Thread(target=named(serve, os_name), args=(conn,), name="scorbotd-client", daemon=True).start()
 
     def _full_reply(self, request_id: Any = None) -> Reply:
         return Reply.error(protocol.REFUSED, f"too many clients ({self.max_clients}); while full only "

@@ -27,6 +27,7 @@ from config.loader import ENV_CONFIG, Override, ServiceConfig, load_service_conf
 from config.schema import ConfigError
 from daemon.sdnotify import Notifier
 from daemon.server import CommandHandler, OperatorServer
+from daemon.thread_names import named
 
 EXIT_OK, EXIT_RUNTIME, EXIT_CONFIG = 0, 1, 2
 log = structlog.get_logger("scorbotd")
@@ -222,7 +223,8 @@ class Monitor:
         self.watchdog_pings = 0
 
     def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, name="scorbotd-monitor", daemon=True)
+        self._thread = threading.Thread(target=named(self._run, "systemd-monitor"), name="scorbotd-monitor",
+                                        daemon=True)
         self._thread.start()
 
     def stop(self) -> None:

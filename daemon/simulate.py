@@ -108,7 +108,8 @@ def run_scenario(trajectory: Trajectory, controller: str, *, arm: ArmConfig, con
     clock = SimClock(loop_cfg.period_s)
     driver = scenario_driver(trajectory, arm, seed=seed, realism=realism, clock=clock)
     cl = ControlLoop(arm=arm, driver=driver, controllers=controllers, loop=loop_cfg, safety=safety, clock=clock,
-                     run_root=run_root, config_snapshot=config_snapshot, keep_telemetry=True)
+                     run_root=run_root, config_snapshot=config_snapshot, keep_telemetry=True,
+                     realism=dataclasses.asdict(REALISM) if realism else None)
     wall0 = time.perf_counter()
     cl.open()
     try:

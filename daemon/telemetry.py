@@ -32,6 +32,8 @@ import numpy as np
 import structlog
 
 from controller.indices import QualityIndices, quality_indices
+from daemon.cycle_timing import run_timing
+from daemon.thread_names import named
 
 log = structlog.get_logger("scorbotd.telemetry")
 
@@ -148,6 +150,7 @@ class Session:
         self.kept: list[dict[str, np.ndarray]] = []
         self._e2: list[np.ndarray] = []   # e rows of phase 2 (writer thread only)
         self._s2: list[np.ndarray] = []
+        self._timing: list[np.ndarray] = []   # (lateness_s, exec_s) rows of every chunk (writer thread only)
 
     # -- loop thread -----------------------------------------------------------------------
     def row(self) -> tuple[ChunkBuffer, int] | None:
@@ -205,6 +208,7 @@ class Session:
         if p2.any():
             self._e2.append(data["e"][p2])
             self._s2.append(data["s"][p2])
+        self._timing.append(np.stack([data["lateness_s"], data["exec_s"]]))
         if self.keep:
             self.kept.append(data)
         if self.run_dir is not None:
@@ -220,6 +224,9 @@ class Session:
                 indices = quality_indices(np.concatenate(self._e2), np.concatenate(self._s2)).as_dict()
             except ValueError as exc:
                 result.setdefault("notes", []).append(f"no indices: {exc}")
+        timing = np.concatenate(self._timing, axis=1) if self._timing else np.zeros((2, 0))
+        period = ((self.header.get("config") or {}).get("loop") or {}).get("period_s")
+        result["loop_timing"] = run_timing(timing[0], timing[1], period)
         result.update({"format": FORMAT_VERSION, "indices": indices, "samples": self.records,
                        "records_lost": self.records_lost, "chunks": self._chunk_no,
                        "trajectory_samples": int(sum(len(a) for a in self._e2))})
@@ -254,7 +261,8 @@ class TelemetryWriter:
 
     def start(self) -> None:
         if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="telemetry-writer", daemon=True)
+            self._thread = threading.Thread(target=named(self._run, "telemetry-write"), name="telemetry-writer",
+                                            daemon=True)
             self._thread.start()
 
     def stop(self, timeout_s: float = 5.0) -> bool:

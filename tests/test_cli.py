@@ -334,3 +334,21 @@ def test_exit_codes_follow_the_documented_table() -> None:
     documented = (ROOT / "docs" / "operations.md").read_text()
     for code in (*cli.CLIENT_CODES, "refused", "internal"):
         assert f"`{code}`" in documented, code
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="no /proc thread names here")
+def test_each_daemon_thread_is_named_for_what_it_does(daemon: Daemon) -> None:
+    with Client(daemon.socket, timeout_s=5.0) as c:      # a client thread exists while connected
+        c.request("ping")
+        names = {p.read_text().strip() for p in Path(f"/proc/{daemon.proc.pid}/task").glob("*/comm")}
+    assert {"telemetry-write", "systemd-monitor", "socket-accept", "socket-client"} <= names, names
+
+
+def test_simulate_realism_is_in_the_envelope_and_the_report_title(short_file: Path, tmp_path: Path) -> None:
+    code, out, err = ctl(None, "simulate", "--scenario", str(short_file), "--controller", "pd", "--realism",
+                         "--report", str(tmp_path / "rep"), "--json")
+    assert code == 0, err
+    assert envelope(out)["data"]["realism"] is True
+    assert "(realism)" in json.loads((tmp_path / "rep" / "indices.json").read_text())["title"]
+    [run] = list((tmp_path / "rep" / "runs").iterdir())
+    assert json.loads((run / "header.json").read_text())["realism"]["noise_counts"] == 0.5

@@ -72,3 +72,20 @@ def test_realism_is_one_named_setting_and_a_failing_run_names_its_fault():
         run_scenario(_traj(), "pd", arm=ARM, controllers=ControllersConfig(), safety=tight)
     with pytest.raises(ValueError, match="unknown controller"):
         run_scenario(_traj(), "nope", arm=ARM, controllers=ControllersConfig())
+
+
+@pytest.mark.parametrize("realism", [False, True])
+def test_header_marks_realism_and_result_records_the_loop_timing(tmp_path, realism):
+    res = run_scenario(_traj(), "pd", arm=ARM, controllers=ControllersConfig(), run_root=tmp_path, realism=realism)
+    run = load_run(res.run_dir)
+    if realism:
+        assert run.header["realism"] == {"noise_counts": 0.5, "report_velocity": False, "actuator_delay_cycles": 1,
+                                         "controller_delay_cycles": 1, "model_param_scale": 1.2}
+    else:
+        assert run.header["realism"] is False
+    timing = run.result["loop_timing"]
+    assert timing["cycles"] == run.result["samples"] == len(run.data["lateness_s"])
+    lateness = run.data["lateness_s"]
+    assert timing["lateness_max_s"] == float(lateness.max())
+    assert timing["lateness_p99_s"] == float(np.percentile(lateness, 99))
+    assert timing["period_s"] == 0.01 and timing["late_cycles"] == int((lateness >= 0.01).sum())
