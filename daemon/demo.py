@@ -3,13 +3,16 @@
 Starts ``scorbotd`` (a subprocess, the shipped loopback deployment, a temporary socket and run
 directory: no root, no hardware), then runs the operator sequence start -> home -> run paper
 --controller dhp --wait (the article's 45 s scenario in real time), prints the quality indices
-beside the article's Table 1, stops, sends SIGTERM and checks the daemon exits cleanly.
+beside the article's Table 1, stops, sends SIGTERM and checks the daemon exits cleanly.  The
+temporary directory is removed after a successful demo (``--keep DIR`` keeps the runs and the
+log there); after a failure it is kept and named.
 Exit 0 when every step succeeded; otherwise 1 with a message naming the step.
 """
 from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -63,16 +66,32 @@ def step(sock: Path, *argv: str) -> None:
 def run_demo(controller: str, trajectory: str, keep: Path | None) -> int:
     workdir = keep or Path(tempfile.mkdtemp(prefix="scorbot-demo-"))
     workdir.mkdir(parents=True, exist_ok=True)
+    try:
+        _run_demo(controller, trajectory, workdir)
+    except BaseException:
+        say(f"the work directory {workdir} is kept (runs and scorbotd.log)")
+        raise
+    if keep is None:
+        shutil.rmtree(workdir, ignore_errors=True)
+        say(f"removed the work directory {workdir} (python -m daemon.demo --keep DIR keeps the runs and the log)")
+    else:
+        say(f"runs and log kept in {workdir}")
+    return 0
+
+
+def _run_demo(controller: str, trajectory: str, workdir: Path) -> None:
     log_path = workdir / "scorbotd.log"
-    say(f"starting scorbotd on the loopback plant (work dir {workdir}, log {log_path})")
+    say(f"starting scorbotd on the loopback plant: a simulation of the arm (work dir {workdir}, log {log_path})")
     proc, sock = start_daemon(workdir, log_path)
     try:
         step(sock, "status")
         step(sock, "start")
         say("homing every joint on its switch (shoulder, elbow, base): about half a minute")
         step(sock, "home", "--wait")
-        say(f"tracking '{trajectory}' with {controller} in real time (the paper scenario lasts 45 s)")
+        say(f"tracking '{trajectory}' with {controller} in real time (the paper scenario lasts 45 s); 'ours' below "
+            "is this simulated run, 'Table 1' the article's experiment on the real arm, ratio = ours / Table 1")
         step(sock, "run", trajectory, "--controller", controller, "--wait")
+        say("the recorded runs: the homing record (kind homing: where each switch was found) and the tracking run")
         step(sock, "runs")
         step(sock, "stop")
     finally:
@@ -86,8 +105,7 @@ def run_demo(controller: str, trajectory: str, keep: Path | None) -> int:
             raise DemoFailed("scorbotd did not stop within 60 s of SIGTERM") from None
     if code != 0:
         raise DemoFailed(f"scorbotd exited with {code} after SIGTERM; see {log_path}")
-    say(f"scorbotd stopped cleanly; runs and log kept in {workdir}")
-    return 0
+    say("scorbotd stopped cleanly")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

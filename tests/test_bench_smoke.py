@@ -20,6 +20,7 @@ CASES = {
     "controller_step.py": (["--steps", "5000"], lambda d: d["controllers"]["dhp"]["step_p50_us"]),
     "driver_rtt.py": (["--cycles", "2000"], lambda d: d["drivers"]["loopback"]),
     "loop_realtime.py": (["--seconds", "0.3"], lambda d: d["period_s"]),
+    "cli_startup.py": (["--runs", "1"], lambda d: d["import_ratio_cli_over_eager"]),
 }
 
 

@@ -44,3 +44,14 @@ def test_the_probe_would_see_an_import():
     out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert "serial" in json.loads(out.stdout)
+
+
+def test_scorbotctl_starts_without_the_numerical_layers():
+    """`scorbotctl estop` must be quick: its start imports neither numpy nor PyYAML nor the
+    controllers (bench/cli_startup.py measures what that saves)."""
+    probe = ("import json, sys, daemon.cli\n"
+             "print(json.dumps(sorted(m for m in sys.modules if m.split('.')[0] in "
+             "('numpy', 'yaml', 'structlog', 'numba', 'controller', 'drivers'))))\n")
+    out = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == []
