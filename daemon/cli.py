@@ -497,6 +497,8 @@ def show(outcome: Outcome, *, as_json: bool, command: str, out: TextIO, err: Tex
         pass
     elif outcome.ok:
         print(outcome.text or outcome.message or "ok", file=out)
+    elif outcome.code == USAGE:
+        print(f"scorbotctl: error: {outcome.message}", file=err)
     else:
         print(f"scorbotctl: {command} {outcome.code}: {outcome.message}", file=err)
     return exit_code(outcome.code)
@@ -509,7 +511,7 @@ def main(argv: Sequence[str] | None = None, out: TextIO | None = None, err: Text
     try:
         args = build_parser().parse_args(argv)
     except UsageError as exc:
-        return show(Outcome.error(USAGE, str(exc)), as_json=as_json, command="usage", out=out, err=err)
+        return show(Outcome.error(USAGE, str(exc)), as_json=as_json, command="", out=out, err=err)
     except SystemExit as exc:                 # --help has printed its text
         return EXIT_OK if exc.code == 0 else EXIT_USAGE
     ctl = Ctl(args, out, err)
