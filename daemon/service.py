@@ -59,8 +59,28 @@ def command_line_overrides(args: argparse.Namespace) -> list[Override]:
     return out
 
 
+def log_kernel_cache() -> None:
+    """Say where the compiled kernels are cached, or warn that none is writable, before anything
+    imports them: loading the configuration builds the driver, whose plant model compiles its
+    kernels at import (seconds without a cache, in silence otherwise)."""
+    from controller import jit        # imports numba, compiles nothing
+
+    if jit.CACHE_DIR is None:
+        # Not an error: every start compiles the kernels in memory (a few seconds before READY).
+        log.warning("kernel_cache_unwritable", detail="no writable NUMBA_CACHE_DIR or controller/__pycache__: "
+                    "compiling the kernels now, a few seconds on every start")
+    else:
+        log.info("kernel_cache", path=str(jit.CACHE_DIR))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
+    starting = not (args.check or args.print_config)
+    if starting:
+        from daemon import logging_setup
+
+        logging_setup.configure("info")        # until the configured level is known (below)
+        log_kernel_cache()
     try:
         cfg = load_service_config(args.config, command_line_overrides(args))
     except ConfigError as exc:
@@ -102,13 +122,6 @@ class Service:
         self._announce_lock = threading.Lock()
 
     def run(self) -> int:
-        from controller import jit
-        if jit.CACHE_DIR is None:
-            # Said before the imports below compile the kernels (seconds of silence otherwise).
-            log.warning("kernel_cache_unwritable", detail="no writable NUMBA_CACHE_DIR or controller/__pycache__: "
-                        "compiling the kernels now, a few seconds on every start")
-        else:
-            log.info("kernel_cache", path=str(jit.CACHE_DIR))
         from daemon.clock import RealClock
         from daemon.loop import ControlLoop
         from drivers.registry import create_driver

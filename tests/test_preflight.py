@@ -49,8 +49,9 @@ def test_a_read_only_run_dir_is_a_warning(tmp_path: Path, monkeypatch: pytest.Mo
     assert check.error is None and "not writable" in check.warning and "refused" in check.warning
 
 
-def scorbotd(*args: str) -> subprocess.CompletedProcess:
+def scorbotd(*args: str, **extra_env: str) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if not k.startswith(("SCORBOT_", "NOTIFY_", "WATCHDOG_"))}
+    env.update(extra_env)
     return subprocess.run([sys.executable, "-m", "daemon.service", *args], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=300)
 
@@ -71,3 +72,17 @@ def test_a_run_dir_under_a_file_stops_the_daemon_naming_the_run_dir(tmp_path: Pa
     assert proc.returncode == 2
     assert f"cannot create the run directory {tmp_path / 'passwd' / 'runs'}" in proc.stderr
     assert "cannot listen" not in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.slow
+def test_no_writable_kernel_cache_is_warned_before_the_compile(tmp_path: Path) -> None:
+    """The warning is the first line, before the configuration (whose driver compiles the
+    kernels at import) is loaded; the daemon then stops at the bad run directory."""
+    import json
+
+    (tmp_path / "file").write_text("")
+    proc = scorbotd("--socket", str(tmp_path / "s.sock"), "--run-dir", str(tmp_path / "file" / "runs"),
+                    NUMBA_CACHE_DIR=str(tmp_path / "file" / "numba"))      # under a file: not writable
+    assert proc.returncode == 2, proc.stderr
+    events = [json.loads(ln)["event"] for ln in proc.stderr.splitlines() if ln.startswith("{")]
+    assert events[0] == "kernel_cache_unwritable" and "run_dir_failed" in events, events
