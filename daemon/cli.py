@@ -28,10 +28,14 @@ from config.paths import client_socket_path
 from config.schema import ConfigError
 from daemon import cli_format, protocol
 from daemon.protocol import Reply
+from daemon.run_outcome import cut_short_note, telemetry_problem
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE = 0, 1, 2
 #: Poll period [s] of --wait and watch: a few updates per second is plenty for a person.
 POLL_S = 0.2
+#: Longest wait of ``run --wait`` for the run's final result once the run has ended [s]: the
+#: writer computes it within a cycle or two; longer means a stuck disk, which is then reported.
+FINAL_WAIT_S = 30.0
 #: Safety states in which an activity (homing, a run, its stop) is still going on.
 BUSY_STATES = frozenset({"HOMING", "RUNNING", "STOPPING"})
 
@@ -202,14 +206,17 @@ class Ctl:
             return self._located_refusal(reply, source)
         if not self.args.wait:
             return Outcome.of(reply)
-        final = self.wait_idle(reply_before=before)
-        deadline = time.monotonic() + 10.0
-        while (final.get("last_result") or {}).get("end_reason") == "finished" and not final["last_result"].get(
-                "indices") and time.monotonic() < deadline:
-            time.sleep(POLL_S)         # the writer thread computes the indices once the run's data is on disk
-            final = self.client.request("status").data or {}
+        final = self.wait_final(self.wait_idle(reply_before=before), run_dir=(reply.data or {}).get("run_dir"))
         result = final.get("last_result") or {}
         text = cli_format.format_result(result, final.get("driver")) if result else cli_format.format_status(final)
+        if result and not result.get("final"):
+            tel = final.get("telemetry") or {}
+            return Outcome(False, NOT_FINISHED, f"the run ended ({result.get('end_reason')}) but its result is not "
+                           f"final after {FINAL_WAIT_S:g} s: the telemetry writer has not computed it "
+                           f"({cli_format.format_telemetry(tel) if tel else 'no telemetry status'})", result)
+        problem = telemetry_problem(result)
+        if problem:
+            return Outcome(False, NOT_FINISHED, f"{problem}\n{text}", result)
         reason = result.get("end_reason")
         if reason == "finished":
             return Outcome(True, protocol.OK, f"run {result.get('trajectory')} with {result.get('controller')}: "
@@ -221,7 +228,7 @@ class Ctl:
         daemon takes only shipped names or content (it opens no file a client names, and may not
         see the operator's files anyway).  Read with the daemon's own limits (size, duplicate
         keys, alias expansion); a non-finite number is refused here, as JSON cannot carry it."""
-        from config.files import key_line, read_yaml
+        from config.files import read_yaml
 
         try:
             data = read_yaml(path)
@@ -242,6 +249,20 @@ class Ctl:
             return Outcome.of(reply)
         exc = ConfigError(str(source), where["key"], where.get("value"), str(where.get("allowed", "")))
         return Outcome(False, reply.code, f"bad trajectory: {_with_line(exc, source)}", reply.data)
+
+    def wait_final(self, status: dict[str, Any], run_dir: str | None) -> dict[str, Any]:
+        """Poll status until the last result is the writer's final one for ``run_dir`` (indices
+        over every record, the telemetry outcome), at most :data:`FINAL_WAIT_S`: never an early
+        read of it.  A daemon without that field (older) is taken as final."""
+        deadline = time.monotonic() + FINAL_WAIT_S
+        while True:
+            result = status.get("last_result") or {}
+            if "final" not in result or (result.get("final") and result.get("run_dir") == run_dir):
+                return status
+            if time.monotonic() > deadline:
+                return status
+            time.sleep(POLL_S)
+            status = self.client.request("status").data or {}
 
     def wait_idle(self, reply_before: Any) -> dict[str, Any]:
         """Poll status (a progress bar on stderr) until nothing is in progress.  An activity counts
@@ -320,14 +341,22 @@ class Ctl:
         text = format_comparison(indices, str(run.header.get("controller", "")),
                                  ours_from=cli_format.ours_from(driver, offline=run.header.get("clock") == "simulated",
                                                                 realism=realism))
+        if run.result is None:
+            note: str | None = ("unfinished: no result.json (still recording, or its daemon has not "
+                                "restarted since it died)")
+        else:
+            note = cut_short_note(run.result) or telemetry_problem(run.result)
+        if note:
+            text = f"{path.name}: {note}\n{text}"
         if self.args.out:
             controller = str(run.header.get("controller", "run"))
             title = path.name + (" (realism)" if realism else "")
             written = report.write_report(Path(self.args.out), {controller: _Recorded(run.data, indices)},
-                                          geometry=_run_geometry(run.header), title=title)
+                                          geometry=_run_geometry(run.header),
+                                          title=f"{title} ({note})" if note else title)
             text += f"\n{len(written)} files written to {self.args.out}"
-        return Outcome(True, protocol.OK, f"indices of {path.name}", {"run_dir": str(path),
-                                                                       "indices": indices.as_dict()}, text)
+        return Outcome(True, protocol.OK, f"indices of {path.name}",
+                       {"run_dir": str(path), "indices": indices.as_dict(), "note": note}, text)
 
     def simulate(self) -> Outcome:
         from config.loader import load_service_config, load_trajectory
