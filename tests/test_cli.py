@@ -144,13 +144,15 @@ def test_start_run_wait_runs_report_stop(daemon: Daemon, short_file: Path, tmp_p
     assert code == 0 and "short" in out and "finished" in out
     code, out, _ = ctl(daemon, "runs", "--json")
     [run] = [r for r in json.loads(out)["data"]["runs"] if r["controller"] == "pd"]
+    # Powered off before the figures: drawing them here takes the CPU for seconds, and on a
+    # loaded 2-core host a powered daemon starved that long trips its device watchdog.
+    code, out, err = ctl(daemon, "stop")
+    assert code == 0, err
+    daemon.wait_until(lambda: daemon.status()["state"] == "DISABLED", "DISABLED after stop")
     code, out, err = ctl(daemon, "report", run["name"], "--out", str(tmp_path / "fig"))
     assert code == 0, err
     assert "e_max" in out and (tmp_path / "fig" / "indices.csv").exists()
     assert any(p.suffix == ".png" for p in (tmp_path / "fig").iterdir())
-    code, out, err = ctl(daemon, "stop")
-    assert code == 0, err
-    daemon.wait_until(lambda: daemon.status()["state"] == "DISABLED", "DISABLED after stop")
     # Every command that moves the arm was logged with the peer's uid.
     moves = [e for e in daemon.log_events() if e.get("event") == "motion_command"]
     assert {e["cmd"] for e in moves} >= {"start", "run"} and all(e["peer_uid"] == os.getuid() for e in moves)
