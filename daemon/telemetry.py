@@ -35,6 +35,7 @@ import queue
 import re
 import threading
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,8 +46,8 @@ import structlog
 
 from controller.indices import QualityIndices, quality_indices
 from daemon.cycle_timing import run_timing
+from daemon.locks import directory_in_use, lock_directory, unlock
 from daemon.thread_names import named
-from daemon.locks import lock_directory, unlock
 from daemon.run_outcome import cut_short_note, telemetry_problem
 
 log = structlog.get_logger("scorbotd.telemetry")
@@ -742,7 +743,7 @@ def load_run(path: str | Path) -> Run:
         try:
             with np.load(f, allow_pickle=False) as z:
                 chunk = {name: z[name] for name in z.files}
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError, zipfile.BadZipFile) as exc:   # a truncated .npz is a BadZipFile
             raise TelemetryError(f"{f}: cannot read the chunk: {exc}") from exc
         missing = sorted(set(FIELDS) - set(chunk))
         if missing:
@@ -805,7 +806,11 @@ def list_runs(run_root: str | Path) -> list[RunSummary]:
                 result = read_json(d / "result.json")
             except TelemetryError:
                 result = None
-        note = (cut_short_note(result) or telemetry_problem(result)) if result else None
+        if result is not None:
+            note = cut_short_note(result) or telemetry_problem(result)
+        else:
+            note = ("recording now" if directory_in_use(d) else
+                    "no result.json: its daemon ended without one (closed as cut short at its next start)")
         out.append(RunSummary(d, str(header.get("trajectory", "?")), str(header.get("controller", "?")),
                               str(header.get("start_time", "")), result.get("end_reason") if result else None,
                               result.get("samples") if result else None, note))
