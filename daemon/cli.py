@@ -61,9 +61,10 @@ def exit_code(code: str) -> int:
 
 @dataclass(frozen=True)
 class Outcome:
-    """How one command ended: the envelope's fields and the human text (stdout on success;
-    the message goes to stderr on failure).  ``streamed``: the command printed its output as it
-    went (watch), so nothing more is printed."""
+    """How one command ended: the envelope's fields and the human text (on stdout, success or
+    not: a run that did not finish still shows its result; the message of a failure goes to
+    stderr).  ``streamed``: the command printed its output as it went (watch), so nothing more
+    is printed."""
 
     ok: bool
     code: str
@@ -213,15 +214,15 @@ class Ctl:
             tel = final.get("telemetry") or {}
             return Outcome(False, NOT_FINISHED, f"the run ended ({result.get('end_reason')}) but its result is not "
                            f"final after {FINAL_WAIT_S:g} s: the telemetry writer has not computed it "
-                           f"({cli_format.format_telemetry(tel) if tel else 'no telemetry status'})", result)
+                           f"({cli_format.format_telemetry(tel) if tel else 'no telemetry status'})", result, text)
         problem = telemetry_problem(result)
         if problem:
-            return Outcome(False, NOT_FINISHED, f"{problem}\n{text}", result)
+            return Outcome(False, NOT_FINISHED, problem, result, text)
         reason = result.get("end_reason")
         if reason == "finished":
             return Outcome(True, protocol.OK, f"run {result.get('trajectory')} with {result.get('controller')}: "
                            "finished", result, text)
-        return Outcome(False, NOT_FINISHED, f"run did not finish: {reason or 'no result'}\n{text}", result)
+        return Outcome(False, NOT_FINISHED, f"run did not finish: {reason or 'no result'}", result, text)
 
     def _read_trajectory_file(self, path: Path) -> Any:
         """The parsed content of a trajectory file, or the Outcome of why it cannot be sent.  The
@@ -529,6 +530,8 @@ def show(outcome: Outcome, *, as_json: bool, command: str, out: TextIO, err: Tex
     elif outcome.code == USAGE:
         print(f"scorbotctl: error: {outcome.message}", file=err)
     else:
+        if outcome.text:
+            print(outcome.text, file=out)
         print(f"scorbotctl: {command} {outcome.code}: {outcome.message}", file=err)
     return exit_code(outcome.code)
 
