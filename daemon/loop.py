@@ -98,6 +98,8 @@ class ControlLoop:
         clock: :class:`~daemon.clock.RealClock` (service) or :class:`~daemon.clock.SimClock`.
         run_root: where run directories go (None: no files).
         config_snapshot: the whole config as plain data, copied into every run's header.json.
+        realism: what a simulation changed to be realistic (noise, delays, a wrong model: see
+            daemon.simulate.REALISM), recorded as header.json's ``realism`` (false: none).
         keep_telemetry: also keep every session's records in memory (``last_session``);
             ``scorbotctl simulate`` uses it, the service does not.
         telemetry: where sessions' chunks go instead of a :class:`TelemetryWriter` of its own
@@ -112,7 +114,8 @@ class ControlLoop:
                  safety: SafetyConfig, clock: Clock, run_root: Path | None,
                  config_snapshot: dict | None = None, keep_telemetry: bool = False, telemetry: Any = None,
                  status_sink: Callable[[Published], None] | None = None,
-                 cycle_inputs: Callable[[float], None] | None = None) -> None:
+                 cycle_inputs: Callable[[float], None] | None = None,
+                 realism: dict | None = None) -> None:
         if abs(clock.period_s - loop.period_s) > 1e-12:
             raise ValueError(f"clock period {clock.period_s} s differs from loop.period_s {loop.period_s} s")
         self.arm, self.driver, self.controllers = arm, driver, controllers
@@ -143,7 +146,7 @@ class ControlLoop:
         self.writer_errors = self._writer.errors
         self._sessions = Sessions(self._writer, {"seed": loop.seed, "period_s": self.h, "driver": driver.name,
                                                  "model_param_scale": loop.model_param_scale,
-                                                 "config": self.config_snapshot},
+                                                 "realism": realism or False, "config": self.config_snapshot},
                                   keep=keep_telemetry, block_when_full=not clock.sleeps)
         self._cycle = 0
         self._opened = False
@@ -494,6 +497,11 @@ class ControlLoop:
     def _handle(self, p: PendingRequest, now: float) -> OperatorReply | None:
         kind = p.request.kind
         m = self._machine
+        event = {"start": Event.START, "stop": Event.STOP, "home": Event.HOME, "run": Event.RUN,
+                 "estop": Event.ESTOP, "reset": Event.RESET, "commission": Event.COMMISSION}[kind]
+        already = m.already_holds(event)
+        if already is not None:           # the wanted state holds: success, nothing changes
+            return OperatorReply.success(already, state=m.state.name, changed=False)
         if kind == "reset":
             if m.state not in LATCHED:
                 return OperatorReply.refused(m.refusal(Event.RESET, tuple(self._measured.homed)))
@@ -509,8 +517,6 @@ class ControlLoop:
             return None
         if self._shutdown.is_set() and kind != "estop":
             return OperatorReply.refused("the daemon is shutting down")
-        event = {"start": Event.START, "stop": Event.STOP, "home": Event.HOME, "run": Event.RUN,
-                 "estop": Event.ESTOP, "commission": Event.COMMISSION}[kind]
         if kind == "estop":
             self._fault("operator_estop", f"operator estop from {p.request.source}", now)
             return OperatorReply.success("emergency stop latched; run scorbotctl reset when safe",

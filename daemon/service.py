@@ -72,8 +72,28 @@ def command_line_overrides(args: argparse.Namespace) -> list[Override]:
     return out
 
 
+def log_kernel_cache() -> None:
+    """Say where the compiled kernels are cached, or warn that none is writable, before anything
+    imports them: loading the configuration builds the driver, whose plant model compiles its
+    kernels at import (seconds without a cache, in silence otherwise)."""
+    from controller import jit        # imports numba, compiles nothing
+
+    if jit.CACHE_DIR is None:
+        # Not an error: every start compiles the kernels in memory (a few seconds before READY).
+        log.warning("kernel_cache_unwritable", detail="no writable NUMBA_CACHE_DIR or controller/__pycache__: "
+                    "compiling the kernels now, a few seconds on every start")
+    else:
+        log.info("kernel_cache", path=str(jit.CACHE_DIR))
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
+    starting = not (args.check or args.print_config)
+    if starting:
+        from daemon import logging_setup
+
+        logging_setup.configure("info")        # until the configured level is known (below)
+        log_kernel_cache()
     try:
         cfg = load_service_config(args.config, command_line_overrides(args))
     except ConfigError as exc:
@@ -83,6 +103,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(json.dumps(cfg.snapshot(), indent=2, default=str))
         return EXIT_OK
     if args.check:
+        from daemon.preflight import check_run_dir, device_problems
+
+        rd = check_run_dir(cfg.run_dir(), create=False)
+        problems = [*device_problems(cfg.driver, cfg.driver_options), *([rd.error] if rd.error else [])]
+        for text in [*problems, *([rd.warning] if rd.warning else [])]:
+            print(f"scorbotd: {text}", file=sys.stderr)
+        if problems:
+            print(f"scorbotd: configuration OK ({cfg.sources['entry']}, driver {cfg.driver}), but it cannot "
+                  "start as things are", file=sys.stderr)
+            return EXIT_RUNTIME
         print(f"scorbotd: configuration OK ({cfg.sources['entry']}, driver {cfg.driver})")
         return EXIT_OK
     from daemon import logging_setup
@@ -158,8 +188,18 @@ class Service:
             print(f"scorbotd: {exc}", file=sys.stderr)
             self._release_locks()
             return EXIT_RUNTIME
+        from daemon.preflight import check_run_dir
+
+        rd = check_run_dir(run_dir, create=True)   # blamed on the run directory, not on the socket
+        if rd.error:
+            log.error("run_dir_failed", path=str(run_dir), error=rd.error)
+            print(f"scorbotd: {rd.error}", file=sys.stderr)
+            self._release_locks()
+            loop.close()
+            return EXIT_CONFIG
+        if rd.warning:
+            log.warning("run_dir_not_writable", path=str(run_dir), detail=rd.warning)
         try:                                  # the socket first: a second daemon fails before the driver
-            run_dir.mkdir(parents=True, exist_ok=True)
             close_interrupted_runs(run_dir)   # before any client can list them; logs each it closes
             server.bind()
             endpoint.stop_socket = stop_datagram.bind(stop_path, svc.socket_mode_bits, svc.socket_group)
@@ -209,12 +249,6 @@ class Service:
             return EXIT_RUNTIME
         log.info("driver_open", driver=cfg.driver, period_s=cfg.loop.period_s, run_dir=str(run_dir),
                  config=cfg.sources.get("entry"), loop_pid=pid)
-        from controller import jit
-        if jit.CACHE_DIR is None:
-            # Not an error: every start compiles the kernels in memory (a few seconds before READY).
-            log.warning("kernel_cache_unwritable", detail="no writable NUMBA_CACHE_DIR or controller/__pycache__")
-        else:
-            log.info("kernel_cache", path=str(jit.CACHE_DIR))
         try:
             return self._serve(proxy, server, drain)
         finally:

@@ -24,6 +24,7 @@ CASES = {
     "sweep_throughput.py": (["--points", "1", "--workers", "1"],
                             lambda d: d["ratio"]),
     "plant_seeds.py": (["--fit"], lambda d: d["torque_per_u_n_m"]),
+    "cli_startup.py": (["--runs", "1"], lambda d: d["import_ratio_cli_over_eager"]),
 }
 
 

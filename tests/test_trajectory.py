@@ -20,8 +20,10 @@ ARM = build(ArmConfig, read_yaml(shipped("arm/scorbot-er4pc.yaml")), source="arm
 
 
 def load(name: str) -> tr.Trajectory:
-    path = DATA / name
-    return tr.from_mapping(read_yaml(path), source=str(path), geometry=ARM.geometry)
+    """A test file through config.loader (which adds the line of the key to an error)."""
+    from config.loader import load_trajectory
+
+    return load_trajectory(DATA / name, geometry=ARM.geometry)
 
 
 def finite_difference(traj: tr.Trajectory, t: float, eps: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:
@@ -158,8 +160,10 @@ def test_bad_file_gives_a_config_error_naming_file_and_key(name, key, text):
     with pytest.raises(ConfigError) as info:
         load(name)
     err = info.value
-    assert err.source == str(DATA / name) and str(err).startswith(str(DATA / name) + ": ")
+    assert err.source == str(DATA / name) and str(err).startswith(f"{DATA / name}:{err.line}: " if err.line
+                                                                    else f"{DATA / name}: ")
     assert err.key == key
+    assert err.line is not None or name == "bad-not-a-mapping.yaml"   # the line wherever the key is in the file
     assert text in str(err)
 
 

@@ -17,6 +17,7 @@ import structlog
 
 from daemon.ipc import frames
 from daemon.loop_process.endpoint import LoopEndpoint
+from daemon.thread_names import name_os_thread
 
 EXIT_OK, EXIT_FAILED, EXIT_SERVER_LOST, EXIT_OPEN_FAILED = 0, 1, 4, 3
 log = structlog.get_logger("scorbotd.loop")
@@ -24,6 +25,7 @@ log = structlog.get_logger("scorbotd.loop")
 
 def run(loop: Any, endpoint: LoopEndpoint) -> int:
     """The child's whole life (see the module docstring)."""
+    name_os_thread("scorbotd-loop")   # top -H / ps tell the loop process from the server (15 bytes max)
     endpoint.prepare_child()
 
     def on_signal(_signum: int, _frame: Any) -> None:

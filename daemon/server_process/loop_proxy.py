@@ -29,6 +29,7 @@ from daemon.ipc import frames
 from daemon.ipc.status_shm import StatusReader
 from daemon.operator import REQUEST_KINDS, FaultRecord, OperatorReply, OperatorRequest, StatusSnapshot
 from daemon.server_process.telemetry_drain import TelemetryDrain
+from daemon.thread_names import named
 
 log = structlog.get_logger("scorbotd")
 
@@ -81,7 +82,8 @@ class LoopProxy:
                 return "the loop process ended before it opened the driver"
 
     def start(self) -> None:
-        self._thread = threading.Thread(target=self._read, name="scorbotd-loop-channel", daemon=True)
+        self._thread = threading.Thread(target=named(self._read, "loop-channel"), name="scorbotd-loop-channel",
+                                        daemon=True)
         self._thread.start()
 
     # ---- the loop's operator interface

@@ -15,6 +15,7 @@ from typing import Any
 import structlog
 
 from daemon.sdnotify import Notifier
+from daemon.thread_names import named
 
 log = structlog.get_logger("scorbotd")
 
@@ -35,7 +36,7 @@ class Monitor:
         self.watchdog_pings = 0
 
     def start(self) -> None:
-        self._thread = threading.Thread(target=self._run, name="scorbotd-monitor", daemon=True)
+        self._thread = threading.Thread(target=named(self._run, "systemd-monitor"), name="scorbotd-monitor", daemon=True)
         self._thread.start()
 
     def stop(self) -> None:

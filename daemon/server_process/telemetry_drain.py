@@ -18,6 +18,7 @@ import structlog
 
 from daemon.ipc.telemetry_ring import TelemetryRing
 from daemon.telemetry import Session, TelemetryWriter
+from daemon.thread_names import named
 
 log = structlog.get_logger("scorbotd.telemetry")
 
@@ -48,7 +49,7 @@ class TelemetryDrain:
 
     def start(self) -> None:
         self.writer.start()
-        self._thread = threading.Thread(target=self._run, name="telemetry-drain", daemon=True)
+        self._thread = threading.Thread(target=named(self._run, "telemetry-drain"), name="telemetry-drain", daemon=True)
         self._thread.start()
 
     def stop(self, timeout_s: float = 5.0) -> bool:
