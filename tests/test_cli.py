@@ -304,8 +304,10 @@ def test_run_wait_json_and_prune_are_envelopes(daemon: Daemon, short_file: Path)
 
 def test_a_bad_file_run_names_the_file_and_line(daemon: Daemon) -> None:
     path = ROOT / "tests" / "data" / "bad-unknown-key.yaml"
+    assert ctl(daemon, "start")[0] == 0    # a run the state cannot take is refused before its content is read
     code, _, err = ctl(daemon, "run", str(path))           # found by the daemon in the content sent
     assert code == 2 and f"{path}:8: repeats = 3: unknown key" in err, err
+    assert ctl(daemon, "stop")[0] == 0
 
 
 def test_client_side_errors_are_envelopes_too(tmp_path: Path) -> None:

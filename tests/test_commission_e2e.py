@@ -65,7 +65,7 @@ def _bring_up(tmp_path: Path, make_daemon) -> None:
         assert "joint(s) 1, 2 changed" in out and "-1, -1, 1" in out, out
         assert "motor_direction: [-1, -1, 1]" in entry.read_text()
         code, out, _ = ctl(d, "commission", "--joint", "2", "--json")   # machine-readable, one joint
-        data = json.loads(out)
+        data = json.loads(out)["data"]
         assert code == 0 and data["written"] is None, out + json.dumps(d.faults())
         assert [r["joint"] for r in data["report"]["joints"]] == [2]
         assert data["report"]["inferred_direction"] == [1, -1, 1]   # joint 2 measured, the rest as running

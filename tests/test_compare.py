@@ -32,7 +32,7 @@ def compared(hop: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path,
     code, text, err = run_cli("compare", "--scenario", str(hop), "--controllers", "dhp,pd,mnn", "--seeds", "0-1",
                               "--realism", "--report", str(out), "--json")
     assert code == 0, err
-    return out, json.loads(text)
+    return out, json.loads(text)["data"]
 
 
 def test_compare_writes_every_figure_and_table(compared):
@@ -65,7 +65,7 @@ def test_compare_numbers_equal_simulate_for_the_same_settings(compared, hop):
             code, text, err = run_cli("simulate", "--scenario", str(hop), "--controller", ctrl, "--seed", str(seed),
                                       "--realism", "--json")
             assert code == 0, err
-            sim = QualityIndices.from_dict(json.loads(text)["metrics"])
+            sim = QualityIndices.from_dict(json.loads(text)["data"]["metrics"])
             assert QualityIndices.from_dict(saved[ctrl]["seeds"][str(seed)]) == sim          # exact
             assert QualityIndices.from_dict(doc["indices"][ctrl]["seeds"][str(seed)]) == sim
             per_seed.append(sim)
@@ -85,7 +85,7 @@ def test_a_second_compare_into_the_same_folder_keeps_the_first(compared, hop):
     code, text, err = run_cli("compare", "--scenario", str(hop), "--controllers", "pd", "--seeds", "0",
                               "--report", str(out), "--json")
     assert code == 0, err
-    second = Path(json.loads(text)["report_dir"])
+    second = Path(json.loads(text)["data"]["report_dir"])
     assert second != first and second.name == "pd-nominal-seed0"
     assert {n: (first / n).read_bytes() for n in before} == before
     page = (out / "index.html").read_text()
@@ -96,12 +96,12 @@ def test_compare_on_another_plant_equals_simulate_on_it(hop, tmp_path):
     code, text, err = run_cli("compare", "--scenario", str(hop), "--controllers", "mnn", "--plant", "h1",
                               "--report", str(tmp_path), "--json")
     assert code == 0, err
-    doc = json.loads(text)
+    doc = json.loads(text)["data"]
     assert doc["plant"] == "h1" and Path(doc["report_dir"]).name == "mnn-nominal-plant-h1-seed0"
     code, sim_text, err = run_cli("simulate", "--scenario", str(hop), "--controller", "mnn", "--plant", "h1", "--json")
     assert code == 0, err
     assert QualityIndices.from_dict(doc["indices"]["mnn"]["seeds"]["0"]) == \
-        QualityIndices.from_dict(json.loads(sim_text)["metrics"])
+        QualityIndices.from_dict(json.loads(sim_text)["data"]["metrics"])
     assert "plant h1" in (Path(doc["report_dir"]) / "indices.md").read_text()
     code, _, err = run_cli("compare", "--plant", "moon")
     assert code == 2 and "moon" in err

@@ -222,7 +222,8 @@ def test_an_unknown_top_level_key_lists_every_allowed_key(tmp_path: Path) -> Non
     with pytest.raises(ConfigError) as info:
         load_service_config(entry, env={})
     allowed = info.value.allowed.split("allowed keys: ")[1].split(", ")
-    assert {"loop", "safety", "service", "arm", "driver", "controllers", "format", "description"} == set(allowed)
+    assert {"loop", "safety", "service", "arm", "driver", "controllers", "format", "description",
+            "motor_direction"} == set(allowed)
     assert f"{entry}:7: colour" in str(info.value)            # the file and the line of the key
 
 

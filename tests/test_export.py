@@ -109,7 +109,7 @@ def test_cli_export_refuses_to_overwrite_and_names_bad_input(run, tmp_path):
     target = tmp_path / "x.mcap"
     out, err = io.StringIO(), io.StringIO()
     assert cli.main(["export", str(run.path), "--out", str(target), "--json"], out, err) == 0, err.getvalue()
-    assert json.loads(out.getvalue())["records"] == len(run.data["t_s"]) and target.exists()
+    assert json.loads(out.getvalue())["data"]["records"] == len(run.data["t_s"]) and target.exists()
     first = target.read_bytes()
     err = io.StringIO()
     assert cli.main(["export", str(run.path), "--out", str(target)], io.StringIO(), err) == 2

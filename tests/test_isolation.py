@@ -138,8 +138,9 @@ def test_estop_is_taken_with_every_slot_held_and_hogs_reconnecting(daemon: Daemo
         daemon.wait_until(lambda: flood.done >= 20, "the hogs to reconnect")
         for _ in range(3):
             estop_is_taken(daemon)
-            code, out, _err = ctl(daemon, "stop", "--json")     # a stop in ESTOP is refused, and says why
-            assert code == 1 and json.loads(out)["data"]["state"] == "ESTOP"
+            code, out, _err = ctl(daemon, "stop", "--json")     # a stop in ESTOP: outputs are off already
+            reply = json.loads(out)
+            assert code == 0 and reply["data"]["state"] == "ESTOP" and "already stopped" in reply["message"]
     finally:
         flood.stop()
     assert ctl(daemon, "reset")[0] == 0
