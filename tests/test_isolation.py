@@ -43,12 +43,18 @@ def request(d: Daemon, cmd: str, args: dict | None = None) -> protocol.Reply:
 
 
 def running(d: Daemon) -> None:
-    """Power on and start the long run (waits until the loop says RUNNING)."""
-    if d.status()["state"] in ("FAULT", "ESTOP"):
-        assert ctl(d, "reset")[0] == 0
-    if d.status()["state"] == "DISABLED":
-        assert ctl(d, "start")[0] == 0
-    reply = request(d, "run", {"trajectory": LONG, "controller": "pd"})
+    """Power on and start the long run (waits until the loop says RUNNING).  Setup only: on a
+    loaded host the daemon can fault (overruns) between ``start`` and ``run``; such a fault is
+    not what these tests are about, so setup waits for the stop to end and tries again (3 times)."""
+    for _ in range(3):
+        d.wait_until(lambda: d.status()["state"] != "STOPPING", "a stop in progress to end")
+        if d.status()["state"] in ("FAULT", "ESTOP"):
+            assert ctl(d, "reset")[0] == 0
+        if d.status()["state"] == "DISABLED":
+            assert ctl(d, "start")[0] == 0
+        reply = request(d, "run", {"trajectory": LONG, "controller": "pd"})
+        if reply.ok:
+            break
     assert reply.ok, reply.message
     d.wait_until(lambda: d.status()["state"] == "RUNNING", "RUNNING")
 
