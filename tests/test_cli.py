@@ -367,7 +367,10 @@ def test_simulate_realism_is_in_the_envelope_and_the_report_title(short_file: Pa
     code, out, err = ctl(None, "simulate", "--scenario", str(short_file), "--controller", "pd", "--realism",
                          "--report", str(tmp_path / "rep"), "--json")
     assert code == 0, err
-    assert envelope(out)["data"]["realism"] is True
-    assert "(realism)" in json.loads((tmp_path / "rep" / "indices.json").read_text())["title"]
+    data = envelope(out)["data"]
+    assert data["realism"] is True
+    folder = Path(data["report_dir"])                     # each report in a folder of its own
+    assert folder.parent == tmp_path / "rep" and "realism" in folder.name
+    assert json.loads((folder / "report.json").read_text())["context"].startswith("realism")  # the titles' context
     [run] = list((tmp_path / "rep" / "runs").iterdir())
     assert json.loads((run / "header.json").read_text())["realism"]["noise_counts"] == 0.5
