@@ -88,7 +88,7 @@ class FirmwareBoxHandle:
         self.rt_cycles = 0
         self.pwm_off_cycle = (0, 0, 0)
         self.steps = 0
-        #: AVR cycle at which each input last changed on the pins ("estop", "amp", "cs", "home").
+        #: AVR cycle at which each fault input last changed on the pins ("estop", "amp", "cs").
         self.input_changed_cycle: dict[str, int] = {}
         self._inputs_sent: dict[str, object] = {}
         self.request_end_cycle = 0
@@ -247,7 +247,7 @@ class FirmwareBoxHandle:
             switches = sum(1 << j for j, closed in enumerate(sim.switches()) if closed)
             drop = -1 if faults.drop_replies == "all" else int(faults.drop_replies)
             estop, amp = int(faults.estop_pressed), 0b111 if faults.amplifier_fault else 0
-            for name, value in (("estop", estop), ("amp", amp), ("cs", cs), ("home", switches)):
+            for name, value in (("estop", estop), ("amp", amp), ("cs", cs)):
                 if self._inputs_sent.get(name) != value:
                     self._inputs_sent[name] = value
                     self.input_changed_cycle[name] = cycle   # the harness drives them from this cycle
