@@ -70,6 +70,9 @@ class LoopConfig:
     realtime_priority: int | None = spec(None, ge=1, le=99, doc="SCHED_FIFO priority of the loop thread (None: default)")
     cpu_affinity: tuple[int, ...] | None = spec(None, ge=0, doc="CPUs the loop thread may use (None: all)")
     lock_memory: bool = spec(False, doc="mlockall the loop process (no page faults in a cycle)")
+    timer_slack_ns: int | None = spec(1000, ge=1, le=10_000_000,
+                                      doc="timer slack of the loop thread [ns] (None: the kernel's 50 us); "
+                                          "see docs/operations.md \"Waiting for the deadline\"")
     spin_wait_s: float = spec(0.0, ge=0.0, le=0.01,
                               doc="busy-wait the last this-many seconds before each deadline instead of sleeping "
                                   "(0: sleep only; costs a core that long every period; see docs/operations.md)")
@@ -334,7 +337,7 @@ class ControlLoop:
         real-time settings first when the clock really sleeps (warnings in ``realtime_warnings``)."""
         if self.clock.sleeps:
             self.realtime_warnings = apply_realtime(self.config.realtime_priority, self.config.cpu_affinity,
-                                                    self.config.lock_memory)
+                                                    self.config.lock_memory, self.config.timer_slack_ns)
         while not self._finished:
             self.run_cycle()
             if until is not None and until():

@@ -1,4 +1,5 @@
-"""Real-time settings of the loop thread: SCHED_FIFO priority, CPU affinity, locked memory.
+"""Real-time settings of the loop thread: SCHED_FIFO priority, CPU affinity, locked memory, timer
+slack.
 
 Each is applied only when asked for and only as far as the system permits (an unprivileged user,
 a container, a non-Linux system).  :func:`apply_realtime` never raises for a refusal: it returns
@@ -13,19 +14,25 @@ import os
 from collections.abc import Sequence
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
+_PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30     # <linux/prctl.h>
 
 
 def apply_realtime(priority: int | None = None, cpu_affinity: Sequence[int] | None = None,
-                   lock_memory: bool = False) -> list[str]:
+                   lock_memory: bool = False, timer_slack_ns: int | None = None) -> list[str]:
     """Apply what is asked; return warnings for what was not granted (empty: all granted).
 
     Args:
         priority: SCHED_FIFO priority 1..99, or None to keep the default scheduler.
         cpu_affinity: CPUs the thread may run on, or None to keep the current set.
         lock_memory: mlockall(MCL_CURRENT | MCL_FUTURE), so page faults never stall a cycle.
+        timer_slack_ns: the thread's timer slack [ns] (prctl PR_SET_TIMERSLACK), or None to keep
+            the kernel's (50 us for a normal thread).  The kernel may fire a sleep's timer up to
+            the slack late to batch wake-ups; a loop that sleeps to a deadline every period wants
+            it small.  Needs no privilege; a SCHED_FIFO thread has no slack anyway.
 
     Raises:
-        ValueError: ``priority`` outside 1..99 or an empty/negative CPU list (a config error).
+        ValueError: ``priority`` outside 1..99, an empty/negative CPU list or a timer slack below
+            1 ns (a config error).
     """
     warnings: list[str] = []
     if priority is not None:
@@ -55,14 +62,42 @@ def apply_realtime(priority: int | None = None, cpu_affinity: Sequence[int] | No
                                 f"available CPUs: {sorted(os.sched_getaffinity(0))}")
     if lock_memory:
         warnings.extend(_mlockall())
+    if timer_slack_ns is not None:
+        if isinstance(timer_slack_ns, bool) or not isinstance(timer_slack_ns, int) or timer_slack_ns < 1:
+            # 0 would not mean "none": prctl resets the slack to the thread's default for it.
+            raise ValueError(f"timer_slack_ns must be a whole number >= 1, got {timer_slack_ns!r}")
+        warnings.extend(_set_timer_slack(timer_slack_ns))
     return warnings
 
 
-def _mlockall() -> list[str]:
+def timer_slack_ns() -> int | None:
+    """The calling thread's timer slack [ns], or None where it cannot be read (not Linux)."""
+    libc = _libc()
+    if libc is None:
+        return None
+    value = libc.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    return None if value < 0 else int(value)
+
+
+def _libc() -> ctypes.CDLL | None:
     name = ctypes.util.find_library("c")
-    if name is None:
+    return None if name is None else ctypes.CDLL(name, use_errno=True)
+
+
+def _set_timer_slack(ns: int) -> list[str]:
+    libc = _libc()
+    if libc is None or not hasattr(libc, "prctl"):
+        return ["timer slack not available on this system (no prctl); sleeps keep the kernel's slack"]
+    if libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(ns), 0, 0, 0) != 0:
+        err = ctypes.get_errno()
+        return [f"timer slack {ns} ns refused ({os.strerror(err)}); sleeps keep the kernel's slack"]
+    return []
+
+
+def _mlockall() -> list[str]:
+    libc = _libc()
+    if libc is None:
         return ["mlockall not available (no C library found); memory stays pageable"]
-    libc = ctypes.CDLL(name, use_errno=True)
     if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) != 0:
         err = ctypes.get_errno()
         return [f"mlockall refused ({os.strerror(err)}); raise LimitMEMLOCK in the service's unit"]
