@@ -4,122 +4,174 @@ Python sleep loop measured in the same run.  Prints one JSON object.
     .venv/bin/python bench/loop_realtime.py [--seconds 10] [--period-ms 1] [--controller dhp]
                                             [--spin-us 200] [--scheduler both] [--timer-slack-ns 1000]
 
-The loop runs a trajectory (the article's paper.yaml, approach included) with the chosen
-controller; the statistics cover every cycle: deadline misses (and their rate), wake-up lateness
-and execution time p50 / p99 / max.  The bare loop sleeps to the same absolute deadlines with
-``time.sleep`` and does nothing else: the floor the machine and Python impose.  Then both again
-with the sleep-then-spin wait (``RealClock(spin_s=...)``, ``loop.spin_wait_s``): sleep until
-``spin_s`` before the deadline, busy-wait the rest.
+"The control loop" is the real one: a scorbotd on the loopback deployment whose loop process
+runs the article's paper.yaml with the chosen controller at the chosen period.  The figures cover
+``--seconds`` of cycles from the moment the run is RUNNING (the status's loop statistics over
+exactly that window): deadline misses (and their rate), wake-up lateness and execution time
+p50 / p99 / max.  (An earlier version drove a ``ControlLoop`` inside the bench's own process; its
+telemetry writer thread shared the interpreter with the loop, so it measured the very GIL
+contention that the loop process removed, and a SCHED_FIFO loop thread waited for the GIL of a
+normal-priority thread.)
+
+The bare loop sleeps to the same absolute deadlines with ``time.sleep`` and does nothing else, in
+a process of its own under the same settings: the floor the machine and Python impose.  Then both
+again with the sleep-then-spin wait (``loop.spin_wait_s``): sleep until ``spin_s`` before the
+deadline, busy-wait the rest.
 
 Each of these four runs under each scheduler asked for (``--scheduler``): ``default`` (the
-kernel's normal policy, as a developer's loopback daemon runs) and ``fifo`` (SCHED_FIFO 70, as the
-real-arm deployments ask with ``loop.realtime_priority``; skipped with a note where it is not
-granted).  Every run has the loop's timer slack (``loop.timer_slack_ns``) and the bare loop the
-same.  Per scheduler, ``miss_rate_pp_over_bare`` and ``spin_miss_rate_pp_over_bare``: the control
-loop's miss rate minus the bare sleep loop's [percentage points], the target being <= 0.2.  The
-top level repeats the default scheduler's figures under their former keys.
+kernel's normal policy, as a developer's loopback daemon runs) and ``fifo`` (SCHED_FIFO 70 with
+locked memory, as the real-arm deployments ask with ``loop.realtime_priority`` and
+``loop.lock_memory``; skipped with a note where it is not granted).  Every run has the loop's
+timer slack (``loop.timer_slack_ns``), the bare loop the same.  Per scheduler,
+``miss_rate_pp_over_bare`` and ``spin_miss_rate_pp_over_bare``: the control loop's miss rate
+minus the bare sleep loop's [percentage points], the target being <= 0.2.  The top level repeats
+the first scheduler's figures under the keys of one scheduler.
 """
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
+import signal
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from config.files import read_yaml, shipped  # noqa: E402
-from controller.arm import ArmConfig  # noqa: E402
-from controller.factory import CONTROLLER_NAMES, ControllersConfig  # noqa: E402
-from controller.trajectory import from_mapping  # noqa: E402
+from controller.factory import CONTROLLER_NAMES  # noqa: E402
+from daemon.cli import Client, DaemonUnreachable  # noqa: E402
 from daemon.clock import RealClock  # noqa: E402
-from daemon.loop import ControlLoop, LoopConfig  # noqa: E402
-from daemon.operator import OperatorRequest  # noqa: E402
+from daemon.demo import start_daemon  # noqa: E402
+from daemon.loop import LoopConfig  # noqa: E402
 from daemon.realtime import apply_realtime, timer_slack_ns  # noqa: E402
-from daemon.safety import SafetyConfig  # noqa: E402
-from drivers.loopback import LoopbackDriver, LoopbackOptions  # noqa: E402
-from drivers.sim_arm import SimArmOptions  # noqa: E402
 
 #: The real-arm deployments' loop priority (config/service/scorbot-serial.yaml, daq-can.yaml).
 FIFO_PRIORITY = 70
 
 
-def _stats(lateness: np.ndarray, misses: int, cycles: int, exec_s: np.ndarray | None = None) -> dict:
-    out = {"cycles": cycles, "missed_deadlines": misses, "miss_rate": misses / max(1, cycles + misses),
-           "lateness_p50_us": float(np.percentile(lateness, 50) * 1e6),
-           "lateness_p99_us": float(np.percentile(lateness, 99) * 1e6),
-           "lateness_max_us": float(lateness.max() * 1e6)}
-    if exec_s is not None:
-        out.update({"exec_p50_us": float(np.percentile(exec_s, 50) * 1e6),
-                    "exec_p99_us": float(np.percentile(exec_s, 99) * 1e6),
-                    "exec_max_us": float(exec_s.max() * 1e6)})
-    return out
+def _rate(misses: int, cycles: int) -> float:
+    return misses / max(1, cycles + misses)
 
 
-def bare_sleep_loop(period_s: float, seconds: float, spin_s: float = 0.0) -> dict:
-    """Absolute deadlines with time.sleep (then a spin of ``spin_s``) and nothing else."""
+def bare_sleep_loop(period_s: float, seconds: float, spin_s: float = 0.0) -> dict[str, Any]:
+    """Absolute deadlines with time.sleep (then a spin of ``spin_s``) and nothing else (on the
+    calling thread, under its present scheduler)."""
     clock = RealClock(period_s, spin_s=spin_s)
-    n = int(seconds / period_s)
+    n = max(1, int(seconds / period_s))
     lateness = np.zeros(n)
     misses = 0
     for i in range(n):
         tick = clock.wait_next()
         lateness[i] = tick.lateness_s
         misses += tick.missed
-    return _stats(lateness, misses, n)
+    return {"cycles": n, "missed_deadlines": misses, "miss_rate": _rate(misses, n),
+            "lateness_p50_us": float(np.percentile(lateness, 50) * 1e6),
+            "lateness_p99_us": float(np.percentile(lateness, 99) * 1e6),
+            "lateness_max_us": float(lateness.max() * 1e6)}
 
 
-def control_loop(period_s: float, seconds: float, controller: str, spin_s: float = 0.0,
-                 priority: int | None = None, slack_ns: int | None = None) -> dict:
-    arm = ArmConfig()
-    traj = from_mapping(read_yaml(shipped("trajectories/paper.yaml")))
-    clock = RealClock(period_s, spin_s=spin_s)
-    driver = LoopbackDriver(arm, LoopbackOptions(sim=SimArmOptions(initial_q_rad=tuple(traj.start_q),  # type: ignore[arg-type]
-                                                                   absolute_encoders=True)), clock.now)
-    cfg = LoopConfig(period_s=period_s, telemetry_chunk_cycles=1000, telemetry_buffer_cycles=20000,
-                     overrun_fault_count=100000, stats_window_cycles=int(seconds / period_s) + 10,
-                     realtime_priority=priority, timer_slack_ns=slack_ns)
-    loop = ControlLoop(arm=arm, driver=driver, controllers=ControllersConfig(), loop=cfg, safety=SafetyConfig(),
-                       clock=clock, run_root=None)
-    loop.open()
-    # Both requests are taken in the first cycle (preparing the run happens here, before the loop
-    # runs: the device watchdog would trip if the loop paused between an enable and the run).
-    loop.submit(OperatorRequest("start", source="bench"))
-    loop.submit(OperatorRequest("run", trajectory=traj, controller=controller, source="bench"))
-    n0 = loop.cycle_count
-    t_end = time.monotonic() + seconds
-    loop.run(until=lambda: time.monotonic() >= t_end)
-    timing = loop.timing
-    m = min(timing.n, len(timing.lateness))
-    state = loop.state.name
-    faults = [f"{f.kind}: {f.cause}" for f in loop.status().faults]
-    loop.close()
-    out = _stats(timing.lateness[:m], timing.missed, loop.cycle_count - n0, timing.exec[:m])
-    out.update({"state_at_end": state, "faults": faults, "overruns": timing.overruns})
-    return out
+def bare_in_child(period_s: float, seconds: float, spin_s: float, priority: int | None,
+                  slack_ns: int | None) -> dict[str, Any]:
+    """:func:`bare_sleep_loop` in a fresh process with the loop process's settings."""
+    args = [sys.executable, __file__, "--bare", "--period-ms", repr(period_s * 1e3), "--seconds", repr(seconds),
+            "--spin-us", repr(spin_s * 1e6), "--timer-slack-ns", str(slack_ns if slack_ns is not None else 0)]
+    if priority is not None:
+        args += ["--priority", str(priority)]
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=seconds * 3 + 60)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the bare loop failed: {proc.stderr[-2000:]}")
+    return json.loads(proc.stdout)
+
+
+def _status(sock: Path) -> dict[str, Any]:
+    while True:
+        try:
+            with Client(sock, timeout_s=30.0) as c:
+                reply = c.request("status")
+            if reply.ok:
+                return reply.data
+        except DaemonUnreachable:
+            pass
+        time.sleep(0.05)
+
+
+def daemon_loop(period_s: float, seconds: float, controller: str, spin_s: float, priority: int | None,
+                slack_ns: int | None, work: Path) -> dict[str, Any]:
+    """A scorbotd running paper.yaml: the loop process's figures over ``seconds`` of RUNNING."""
+    work.mkdir(parents=True, exist_ok=True)
+    window = max(16, int(round(seconds / period_s)))
+    sets = {"driver.override.sim.absolute_encoders": "true", "loop.period_s": repr(period_s),
+            "loop.stats_window_cycles": str(window), "loop.overrun_fault_count": "100000",
+            "loop.spin_wait_s": repr(spin_s), "loop.timer_slack_ns": "null" if slack_ns is None else str(slack_ns),
+            # A lateness spike of a loaded host lets the loopback plant move further in one cycle
+            # than the encoder-jump check allows at 1 kHz (it would fault the run).
+            "safety.encoder_jump_floor_rad": "0.1"}
+    if priority is not None:
+        sets.update({"loop.realtime_priority": str(priority), "loop.lock_memory": "true"})
+    args = [a for k, v in sets.items() for a in ("--set", f"{k}={v}")]
+    proc, sock = start_daemon(work, work / "scorbotd.log", *args)
+    try:
+        with Client(sock, timeout_s=30.0) as c:
+            assert c.request("start").ok
+            reply = c.request("run", {"trajectory": read_yaml(shipped("trajectories/paper.yaml")),
+                                      "controller": controller})
+            assert reply.ok, reply.message
+        while (s0 := _status(sock))["state"] != "RUNNING":
+            if s0["state"] in ("FAULT", "ESTOP", "DISABLED"):
+                raise RuntimeError(f"the run did not start: {s0['state']} {s0.get('faults')}")
+            time.sleep(0.05)
+        while (s1 := _status(sock))["cycle"] < s0["cycle"] + window:
+            time.sleep(min(0.5, seconds / 10))
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(timeout=120)
+    loop = s1["loop"]
+    cycles, misses = s1["cycle"] - s0["cycle"], loop["missed_deadlines"] - s0["loop"]["missed_deadlines"]
+    return {"cycles": cycles, "missed_deadlines": misses, "miss_rate": _rate(misses, cycles),
+            **{f"{k[:-2]}_us": loop[k] * 1e6 for k in ("lateness_p50_s", "lateness_p99_s", "lateness_max_s",
+                                                       "exec_p50_s", "exec_p99_s", "exec_max_s")},
+            "state_at_end": s1["state"], "faults": [f.get("cause") for f in s1.get("faults") or []]}
 
 
 def scheduler_runs(period: float, seconds: float, controller: str, spin: float, priority: int | None,
-                   slack_ns: int | None) -> dict:
-    """The bare loop and the control loop, sleeping and then sleeping-then-spinning, all on the
-    calling thread under one scheduler (``priority`` None: the default policy)."""
-    warnings = apply_realtime(priority, timer_slack_ns=slack_ns)     # the bare loops' settings
-    out: dict = {"scheduler": "default" if priority is None else f"SCHED_FIFO {priority}",
-                 "timer_slack_ns": timer_slack_ns(), "not_granted": warnings}
-    out["bare_sleep_loop"] = bare_sleep_loop(period, seconds)
-    out["control_loop"] = loop = control_loop(period, seconds, controller, 0.0, priority, slack_ns)
-    out["miss_rate_pp_over_bare"] = 100.0 * (loop["miss_rate"] - out["bare_sleep_loop"]["miss_rate"])
+                   slack_ns: int | None, work: Path) -> dict[str, Any]:
+    """The bare loop and the daemon's loop, sleeping and then sleeping-then-spinning, under one
+    scheduler (``priority`` None: the default policy)."""
+    out: dict[str, Any] = {"scheduler": "default" if priority is None else f"SCHED_FIFO {priority}",
+                           "timer_slack_ns": slack_ns}
+    out["bare_sleep_loop"] = bare = bare_in_child(period, seconds, 0.0, priority, slack_ns)
+    out["control_loop"] = loop = daemon_loop(period, seconds, controller, 0.0, priority, slack_ns, work / "sleep")
+    out["miss_rate_pp_over_bare"] = 100.0 * (loop["miss_rate"] - bare["miss_rate"])
     if spin > 0:
         out["spin_s"] = spin
-        out["bare_sleep_then_spin_loop"] = bare_sleep_loop(period, seconds, spin)
-        out["control_loop_sleep_then_spin"] = spun = control_loop(period, seconds, controller, spin, priority, slack_ns)
-        out["spin_miss_rate_pp_over_bare"] = 100.0 * (spun["miss_rate"] - out["bare_sleep_loop"]["miss_rate"])
+        out["bare_sleep_then_spin_loop"] = bare_in_child(period, seconds, spin, priority, slack_ns)
+        out["control_loop_sleep_then_spin"] = spun = daemon_loop(period, seconds, controller, spin, priority,
+                                                                 slack_ns, work / "spin")
+        out["spin_miss_rate_pp_over_bare"] = 100.0 * (spun["miss_rate"] - bare["miss_rate"])
     return out
+
+
+def _bare_main(a: argparse.Namespace) -> None:
+    warnings = apply_realtime(a.priority, lock_memory=a.priority is not None,
+                              timer_slack_ns=a.timer_slack_ns or None)
+    if warnings:
+        raise SystemExit("; ".join(warnings))
+    out = bare_sleep_loop(a.period_ms / 1e3, a.seconds, a.spin_us * 1e-6)
+    out["timer_slack_ns"] = timer_slack_ns()
+    print(json.dumps(out))
+
+
+def fifo_granted() -> bool:
+    """Whether this user may run a process on SCHED_FIFO (tried in a throwaway child)."""
+    code = ("import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(%d))" % FIFO_PRIORITY)
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=60).returncode == 0
 
 
 def main() -> None:
@@ -132,19 +184,30 @@ def main() -> None:
     ap.add_argument("--scheduler", choices=("default", "fifo", "both"), default="both",
                     help=f"default policy, SCHED_FIFO {FIFO_PRIORITY} (the real-arm deployments'), or both in turn")
     ap.add_argument("--timer-slack-ns", type=int, default=LoopConfig.timer_slack_ns,
-                    help="the loop's timer slack (loop.timer_slack_ns; 50000 is the kernel's default)")
+                    help="the loop's timer slack (loop.timer_slack_ns; 0: the kernel's, 50000)")
+    ap.add_argument("--bare", action="store_true", help=argparse.SUPPRESS)      # the child of bare_in_child
+    ap.add_argument("--priority", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
+    if a.bare:
+        _bare_main(a)
+        return
     period = a.period_ms / 1000.0
     spin = a.spin_us * 1e-6
-    out: dict = {"bench": "loop_realtime", "period_s": period, "seconds": a.seconds, "controller": a.controller,
-                 "driver": "loopback", "cpus": os.cpu_count(), "load_average_before": os.getloadavg()}
-    # The default policy first: once the thread is SCHED_FIFO it stays so.
-    if a.scheduler in ("default", "both"):
-        out["default"] = runs = scheduler_runs(period, a.seconds, a.controller, spin, None, a.timer_slack_ns)
-        out.update({k: v for k, v in runs.items() if k not in ("scheduler", "not_granted")})
-    if a.scheduler in ("fifo", "both"):
-        runs = scheduler_runs(period, a.seconds, a.controller, spin, FIFO_PRIORITY, a.timer_slack_ns)
-        out["fifo"] = runs if not runs["not_granted"] else {"skipped": runs["not_granted"]}
+    slack = a.timer_slack_ns or None
+    out: dict[str, Any] = {"bench": "loop_realtime", "period_s": period, "seconds": a.seconds,
+                           "controller": a.controller, "driver": "loopback (scorbotd)", "cpus": os.cpu_count(),
+                           "load_average_before": os.getloadavg(), "notes": []}
+    priorities: list[int | None] = {"default": [None], "fifo": [FIFO_PRIORITY],
+                                    "both": [FIFO_PRIORITY, None]}[a.scheduler]
+    if FIFO_PRIORITY in priorities and not fifo_granted():
+        out["notes"].append(f"SCHED_FIFO {FIFO_PRIORITY} is not granted to this user: the default policy only")
+        priorities = [None]
+    with tempfile.TemporaryDirectory(prefix="scorbot-rt-") as tmp:
+        for priority in priorities:
+            key = "default" if priority is None else "fifo"
+            out[key] = scheduler_runs(period, a.seconds, a.controller, spin, priority, slack, Path(tmp) / key)
+    first = out["fifo" if "fifo" in out else "default"]
+    out.update({k: v for k, v in first.items() if k != "timer_slack_ns"})
     out["load_average_after"] = os.getloadavg()
     print(json.dumps(out, indent=1))
 

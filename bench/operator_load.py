@@ -19,10 +19,19 @@ status's loop statistics with ``stats_window_cycles`` = the window) and the dead
 it.  Then the estop latency: ``scorbotctl estop``'s datagram from send to the cycle that took it,
 in cycles (``floor((taken - sent) / period) + 1``: 1 = the next cycle), over ``--tries`` tries
 (estop, reset, start each).  Last, ``large_request_cost``: what one 10,000-step run request
-costs the loop process per cycle (the bounded read) and once (its decode).  Prints one JSON object; the top level is the 100 Hz run, ``1kHz``
-the same keys for 1 kHz.
+costs the loop process per cycle (the bounded read) and once (its decode).
 
-    .venv/bin/python bench/operator_load.py [--quick] [--window-s 5] [--tries 20]
+Schedulers (``--scheduler``): ``fifo`` runs the loop process on SCHED_FIFO 70 with locked memory,
+as the real-arm deployments ask (``loop.realtime_priority``, ``loop.lock_memory``); ``default``
+leaves it on the kernel's normal policy, as a developer's loopback daemon runs.  ``both`` (the
+default) measures fifo and then default; ``--quick`` measures only the deployments' (fifo where
+it is granted) unless ``--scheduler`` says otherwise.
+
+Prints one JSON object.  The top level is the 100 Hz run under the first scheduler measured
+(``scheduler`` says which), ``1kHz`` the same keys for 1 kHz, and ``default_scheduler`` (with
+``both``) the same again under the default policy.
+
+    .venv/bin/python bench/operator_load.py [--quick] [--window-s 5] [--tries 20] [--scheduler both]
 """
 from __future__ import annotations
 
@@ -159,8 +168,29 @@ def status(sock: Path) -> dict[str, Any]:
         time.sleep(0.02)
 
 
-def measure_rate(period_s: float, window_s: float, tries: int, work: Path) -> dict[str, Any]:
+#: The real-arm deployments' loop priority (config/service/scorbot-serial.yaml, daq-can.yaml).
+FIFO_PRIORITY = 70
+
+
+def fifo_granted() -> bool:
+    """Whether this user may put a thread on SCHED_FIFO (tried on a throwaway thread)."""
+    ok: list[bool] = []
+
+    def attempt() -> None:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(FIFO_PRIORITY))
+            ok.append(True)
+        except (OSError, AttributeError):
+            ok.append(False)
+    t = threading.Thread(target=attempt)
+    t.start()
+    t.join()
+    return ok[0]
+
+
+def measure_rate(period_s: float, window_s: float, tries: int, work: Path, fifo: bool) -> dict[str, Any]:
     work.mkdir(parents=True, exist_ok=True)
+    realtime = ["--set", f"loop.realtime_priority={FIFO_PRIORITY}", "--set", "loop.lock_memory=true"] if fifo else []
     window_cycles = int(round(window_s / period_s))
     proc, sock = start_daemon(work, work / "scorbotd.log", "--set", "driver.override.sim.absolute_encoders=true",
                               "--set", f"loop.period_s={period_s}", "--set", "loop.telemetry_chunk_cycles=10",
@@ -169,16 +199,22 @@ def measure_rate(period_s: float, window_s: float, tries: int, work: Path) -> di
                               # This bench measures timing: a lateness spike of the loaded build
                               # host lets the loopback plant move further in one cycle than the
                               # encoder-jump check allows at 1 kHz (it would fault the run).
-                              "--set", "safety.encoder_jump_floor_rad=0.1")
+                              "--set", "safety.encoder_jump_floor_rad=0.1", *realtime)
     big = big_trajectory()
-    out: dict[str, Any] = {"period_s": period_s, "window_s": window_s, "window_cycles": window_cycles, "loads": {}}
+    out: dict[str, Any] = {"scheduler": f"SCHED_FIFO {FIFO_PRIORITY}" if fifo else "default", "period_s": period_s,
+                           "window_s": window_s, "window_cycles": window_cycles, "loads": {}}
     try:
         with Client(sock, timeout_s=30.0) as c:
             assert c.request("start").ok
-            reply = c.request("run", {"trajectory": hold(len(LOADS) * window_s * 3 + 60), "controller": "dhp"})
+            reply = c.request("run", {"trajectory": hold((len(LOADS) + 1) * window_s * 3 + 60), "controller": "dhp"})
             assert reply.ok, reply.message
         while status(sock)["state"] != "RUNNING":
             time.sleep(0.05)
+        # One window of warm-up: the run's first cycles (the settled start's first samples, the
+        # first chunk files) are not the quiet baseline the loads are compared with.
+        warm = status(sock)["cycle"] + window_cycles
+        while status(sock)["cycle"] < warm:
+            time.sleep(window_s / 20)
         for name in LOADS:
             before = status(sock)
             load = start_load(name, sock, big)
@@ -272,17 +308,34 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="2 s windows, 20 estops (under a minute)")
     ap.add_argument("--window-s", type=float, default=5.0)
     ap.add_argument("--tries", type=int, default=20)
+    ap.add_argument("--scheduler", choices=("fifo", "default", "both"), default=None,
+                    help=f"the loop process on SCHED_FIFO {FIFO_PRIORITY} + locked memory (the real-arm deployments'), "
+                         "on the default policy, or both in turn (default: both; --quick: fifo where granted)")
     a = ap.parse_args()
     window_s = 2.0 if a.quick else a.window_s
     tries = max(20, a.tries)
+    granted = fifo_granted()
+    wanted = a.scheduler or ("fifo" if a.quick else "both")
+    schedulers = {"fifo": [True], "default": [False], "both": [True, False]}[wanted]
+    notes = []
+    if not granted and True in schedulers:
+        notes.append(f"SCHED_FIFO {FIFO_PRIORITY} is not granted to this user: measured on the default policy only")
+        schedulers = [False]
     t0 = time.monotonic()
+    results = []
     with tempfile.TemporaryDirectory(prefix="scorbot-load-") as tmp:
-        slow = measure_rate(0.01, window_s, tries, Path(tmp) / "100Hz")
-        fast = measure_rate(0.001, window_s, tries, Path(tmp) / "1kHz")
+        for fifo in schedulers:
+            work = Path(tmp) / ("fifo" if fifo else "default")
+            slow = measure_rate(0.01, window_s, tries, work / "100Hz", fifo)
+            fast = measure_rate(0.001, window_s, tries, work / "1kHz", fifo)
+            results.append({**slow, "1kHz": fast})
     cost = request_cost(5 if a.quick else 20)
-    print(json.dumps({"bench": "operator_load", "controller": "dhp", "driver": "loopback", "cpus": os.cpu_count(),
-                      "load_average": os.getloadavg(), "seconds": time.monotonic() - t0,
-                      **slow, "1kHz": fast, "large_request_cost": cost}, indent=1))
+    out = {"bench": "operator_load", "controller": "dhp", "driver": "loopback", "cpus": os.cpu_count(),
+           "load_average": os.getloadavg(), "seconds": time.monotonic() - t0, "notes": notes, **results[0]}
+    if len(results) > 1:
+        out["default_scheduler"] = results[1]
+    out["large_request_cost"] = cost
+    print(json.dumps(out, indent=1))
 
 
 if __name__ == "__main__":
