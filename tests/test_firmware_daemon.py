@@ -3,6 +3,8 @@ run a trajectory, stop (the whole paper run is ``bench/firmware_cosim.py --paper
 real time is too long for the suite)."""
 from __future__ import annotations
 
+import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -10,7 +12,8 @@ import pytest
 import yaml
 
 from daemon.telemetry import load_run
-from support.firmware_daemon import START_Q, FirmwareDaemon
+from drivers.emulators.firmware_box import F_CPU_HZ, PWM_PERIOD_CYCLES
+from support.firmware_daemon import BOX_WATCHDOG_MS, START_Q, FirmwareDaemon
 
 pytestmark = [pytest.mark.firmware, pytest.mark.slow]
 
@@ -55,3 +58,38 @@ def test_scorbotd_starts_homes_and_runs_a_trajectory_through_the_firmware(tmp_pa
     finally:
         exit_code = d.close()
     assert exit_code == 0, d.log()[-3000:]
+
+
+def _loop_pid(pid: int) -> int:
+    children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    assert len(children) == 1, f"scorbotd should have one child (the loop process), has {children}"
+    return int(children[0])
+
+
+def test_killing_the_loop_process_leaves_the_firmware_watchdog_to_switch_the_drives_off(tmp_path: Path) -> None:
+    """docs/safety.md "The two processes": the loop process dies -> the service reports FAULT and
+    exits 1, and the box's own watchdog (the firmware's, not the daemon's) takes the drive off the
+    motors within its timeout of the last command.  Measured on the PWM pins, in AVR time."""
+    d = FirmwareDaemon(tmp_path)
+    try:
+        code, _, err = d.ctl("start")
+        assert code == 0, err
+        box = d.box
+        # Powered and holding against gravity: the H-bridges are driven.
+        d.wait_until(lambda: any(off >= box.avr_cycle - 2 * PWM_PERIOD_CYCLES for off in box.pwm_off_cycle),
+                     "the hold law to drive the motors", 60.0)
+        os.kill(_loop_pid(d.proc.pid), signal.SIGKILL)
+        killed_cycle = box.avr_cycle
+        assert d.proc.wait(timeout=60) == 1
+        assert "loop_process_died" in d.log()
+        window = (BOX_WATCHDOG_MS + 200) * F_CPU_HZ // 1000
+        d.wait_until(lambda: box.avr_cycle > killed_cycle + window, "the box's watchdog timeout to pass", 120.0)
+        now = box.avr_cycle
+        # Every channel went off, no later than the watchdog timeout after the kill (the last
+        # command came before it), and stayed off.
+        assert all(off < now - 2 * PWM_PERIOD_CYCLES for off in box.pwm_off_cycle), (box.pwm_off_cycle, now)
+        assert all(off <= killed_cycle + (BOX_WATCHDOG_MS + 5) * F_CPU_HZ // 1000 for off in box.pwm_off_cycle), \
+            (box.pwm_off_cycle, killed_cycle)
+        assert tuple(box.sim.applied) == (0.0, 0.0, 0.0)                      # the plant gets no drive
+    finally:
+        d.close()

@@ -30,6 +30,9 @@ ROOT = Path(__file__).resolve().parents[2]
 #: Power-up pose of the simulated arm [rad]: the upper arm near vertical, where gravity's torque
 #: is small (the unpowered arm drifts about 0.01 rad in 4 s).
 START_Q = (0.0, 1.5, -0.1)
+#: The box watchdog the daemon sets at open [ms] (the shipped 50 ms widened: on a loaded machine
+#: the daemon and the simulation both lose the CPU for hundreds of ms at a time).
+BOX_WATCHDOG_MS = 1000
 #: How far ahead of START_Q each home switch sits, every joint searching in +q (away from any
 #: sag) [rad].
 EDGE_AHEAD_RAD = 0.06
@@ -80,7 +83,7 @@ class FirmwareDaemon:
                 "--set", "driver.override.reply_timeout_s=0.5",
                 "--set", "driver.override.max_consecutive_misses=6",
                 "--set", "driver.override.open_timeout_s=5.0",
-                "--set", "driver.override.watchdog_ms=1000"]
+                "--set", f"driver.override.watchdog_ms={BOX_WATCHDOG_MS}"]
         if "driver_miss_span_s" in SafetyConfig.__dataclass_fields__:   # the daemon's own miss tolerance
             args += ["--set", "safety.driver_miss_span_s=1.0"]
         env = {k: v for k, v in os.environ.items() if not k.startswith(("SCORBOT_", "NOTIFY_", "WATCHDOG_"))}
