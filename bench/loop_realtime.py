@@ -43,17 +43,17 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from config.files import read_yaml, shipped  # noqa: E402
 from controller.factory import CONTROLLER_NAMES  # noqa: E402
-from daemon.cli import Client, DaemonUnreachable  # noqa: E402
+from daemon.cli import Client  # noqa: E402
 from daemon.clock import RealClock  # noqa: E402
 from daemon.demo import start_daemon  # noqa: E402
 from daemon.loop import LoopConfig  # noqa: E402
 from daemon.realtime import apply_realtime, timer_slack_ns  # noqa: E402
-
-#: The real-arm deployments' loop priority (config/service/scorbot-serial.yaml, daq-can.yaml).
-FIFO_PRIORITY = 70
+from operator_load import FIFO_PRIORITY, fifo_granted  # noqa: E402  (one probe, one priority for both benches)
+from operator_load import status as _status  # noqa: E402
 
 
 def _rate(misses: int, cycles: int) -> float:
@@ -88,18 +88,6 @@ def bare_in_child(period_s: float, seconds: float, spin_s: float, priority: int 
     if proc.returncode != 0:
         raise RuntimeError(f"the bare loop failed: {proc.stderr[-2000:]}")
     return json.loads(proc.stdout)
-
-
-def _status(sock: Path) -> dict[str, Any]:
-    while True:
-        try:
-            with Client(sock, timeout_s=30.0) as c:
-                reply = c.request("status")
-            if reply.ok:
-                return reply.data
-        except DaemonUnreachable:
-            pass
-        time.sleep(0.05)
 
 
 def daemon_loop(period_s: float, seconds: float, controller: str, spin_s: float, priority: int | None,
@@ -166,12 +154,6 @@ def _bare_main(a: argparse.Namespace) -> None:
     out = bare_sleep_loop(a.period_ms / 1e3, a.seconds, a.spin_us * 1e-6)
     out["timer_slack_ns"] = timer_slack_ns()
     print(json.dumps(out))
-
-
-def fifo_granted() -> bool:
-    """Whether this user may run a process on SCHED_FIFO (tried in a throwaway child)."""
-    code = ("import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(%d))" % FIFO_PRIORITY)
-    return subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=60).returncode == 0
 
 
 def main() -> None:
