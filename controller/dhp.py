@@ -36,7 +36,7 @@ from controller import pd, plant_model
 from controller.jit import kernel
 from controller.pd import TrackingGains, Vec3, gains_arrays, law_inputs, law_terms, require_finite, to_u_scale
 from controller.plant_model import PlantParams, _inverse_mass_bias, _mass_at
-from controller.rvfl import RVFLNet
+from controller.rvfl import InputWeightDraw, RVFLNet
 
 Vec2 = tuple[float, float]
 Vec8 = tuple[float, float, float, float, float, float, float, float]
@@ -62,7 +62,10 @@ class DHPConfig:
     gains: TrackingGains = field(default_factory=TrackingGains, metadata={"doc": "K_D and Lambda (shared)"})
     n_neurons: int = spec(8, ge=1, le=64, doc="[SEED] neurons per RVFL net (3 actor + 3 critic nets)")
     input_weight_range: Vec2 = spec((-1.0, 1.0), ge=-100.0, le=100.0,
-                                    doc="[GUESS] D_A, D_C drawn uniform in [low, high], fixed")
+                                    doc="[GUESS] D_A, D_C drawn in [low, high], fixed")
+    input_weight_draw: InputWeightDraw = spec(
+        "uniform", doc="[GUESS] how D is drawn: 'uniform' i.i.d. U(low, high); 'stratified' a Latin-hypercube "
+                       "draw, each input's n weights one in each of n equal strata of [low, high]")
     beta: float = spec(1.0, gt=0.0, le=100.0, doc="[GUESS] slope of the bipolar sigmoid S(v) = tanh(beta v / 2)")
     kappa_actor: Vec8 = spec((1.0,) * 8, gt=0.0, le=1000.0,
                              doc="[GUESS] input scaling of x_A = [1, s, e1, e2, q_d, q'_d, q, q']")
@@ -240,8 +243,9 @@ class DHPController(TrackingController):
     """The DHP tracking controller: 3 actor and 3 critic RVFL nets, zero initial output weights.
 
     The random input weights are drawn from ``numpy.random.default_rng(seed)`` in the order actor 1,
-    critic 1, actor 2, critic 2, actor 3, critic 3.  The output weights live here as float lists
-    (the hot path); :meth:`networks` hands out the nets with their current weights.
+    critic 1, actor 2, critic 2, actor 3, critic 3, as ``config.input_weight_draw`` says.  The output
+    weights live here as float lists (the hot path); :meth:`networks` hands out the nets with their
+    current weights.
     """
 
     name = "dhp"
@@ -257,9 +261,9 @@ class DHPController(TrackingController):
         self._critics: list[RVFLNet] = []
         for _ in range(3):
             self._actors.append(RVFLNet.random(rng, len(ACTOR_INPUTS), n, config.input_weight_range,
-                                               config.kappa_actor, config.beta))
+                                               config.kappa_actor, config.beta, config.input_weight_draw))
             self._critics.append(RVFLNet.random(rng, len(CRITIC_INPUTS), n, config.input_weight_range,
-                                                config.kappa_critic, config.beta))
+                                                config.kappa_critic, config.beta, config.input_weight_draw))
         half_beta = 0.5 * config.beta
         # kappa and beta/2 folded into the fixed input weights: S = tanh(x_raw . D_eff).
         self._da_eff = np.ascontiguousarray(

@@ -1,6 +1,7 @@
 """The DHP controller against a plain numpy implementation of paper-model.md 3.5, hand-computed
 steps of the update laws, the actor's sign, the stop rule, the supervisory term and divergence."""
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from controller import plant_model as pm
 from controller.base import ControllerDiverged, Reference
 from controller.dhp import DHPConfig, DHPController, SupervisoryConfig, supervisory_term
 from controller.pd import TrackingGains
+from controller.rvfl import stratified_uniform
 
 H = 0.01
 MODEL = pm.nominal_params()
@@ -239,3 +241,25 @@ def test_set_weights_rejects_bad_shapes_and_values():
 
 def test_shipped_yaml_builds_and_equals_the_documented_defaults():
     assert build(DHPConfig, read_yaml(shipped("controllers/dhp.yaml"))) == DHPConfig()
+
+
+@pytest.mark.parametrize("draw", ["uniform", "stratified"])
+def test_input_weights_follow_the_configured_draw_in_the_documented_order_and_learning_starts_at_zero(draw):
+    ctrl = DHPController(replace(DHPConfig(), input_weight_draw=draw), MODEL, seed=11)
+    rng = np.random.default_rng(11)
+    actors, critics = ctrl.networks()
+    for actor, critic in zip(actors, critics):     # actor 1, critic 1, actor 2, ...: one generator
+        for net, n_inputs in ((actor, 8), (critic, 2)):
+            expected = (rng.uniform(-1.0, 1.0, size=(n_inputs, 8)) if draw == "uniform"
+                        else stratified_uniform(rng, n_inputs, 8, (-1.0, 1.0)))
+            assert np.array_equal(net.input_weights, expected)
+    w = ctrl.weights()
+    assert not w["actor"].any() and not w["critic"].any()
+
+
+def test_the_default_draw_is_uniform_and_a_stratified_one_differs():
+    assert DHPConfig().input_weight_draw == "uniform"
+    stratified = replace(DHPConfig(), input_weight_draw="stratified")
+    uni = DHPController(DHPConfig(), MODEL, seed=0).networks()[0][0].input_weights
+    strat = DHPController(stratified, MODEL, seed=0).networks()[0][0].input_weights
+    assert not np.array_equal(uni, strat)

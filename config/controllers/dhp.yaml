@@ -6,7 +6,9 @@ gains:                       # the same for the PD, MNN and DHP systems ("the sa
   lambda_: [1.0, 1.0, 1.0]   # [CALIBRATED] Lambda [1/s], s = e2 + Lambda e
   k_d: [1.2, 1.2, 1.2]       # [CALIBRATED] K_D in form (19): closed loop s(k+1) = (I - K_D) s(k) + ...
 n_neurons: 8                 # [SEED] neurons of each of the 3 actor and 3 critic RVFL nets
-input_weight_range: [-1.0, 1.0]   # [GUESS] fixed random input weights D ~ U(low, high)
+input_weight_range: [-1.0, 1.0]   # [GUESS] fixed random input weights D in [low, high]
+input_weight_draw: uniform   # [GUESS] uniform: D ~ U(low, high) i.i.d.; stratified: per net and input, the n
+                             #   weights one in each of n equal strata of the range (Latin hypercube)
 beta: 1.0                    # [GUESS] bipolar sigmoid S(v) = 2/(1+exp(-beta v)) - 1
 kappa_actor: [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]   # [GUESS] scaling of [1, s, e1, e2, q_d, q'_d, q, q']
 kappa_critic: [1.0, 1.0]     # [GUESS] scaling of [1, s]
