@@ -3,6 +3,7 @@ Python sleep loop measured in the same run.  Prints one JSON object.
 
     .venv/bin/python bench/loop_realtime.py [--seconds 10] [--period-ms 1] [--controller dhp]
                                             [--spin-us 200] [--scheduler both] [--timer-slack-ns 1000]
+                                            [--repeats 3]
 
 "The control loop" is the real one: a scorbotd on the loopback deployment whose loop process
 runs the article's paper.yaml with the chosen controller at the chosen period.  The figures cover
@@ -24,8 +25,10 @@ locked memory, as the real-arm deployments ask with ``loop.realtime_priority`` a
 ``loop.lock_memory``; skipped with a note where it is not granted).  Every run has the loop's
 timer slack (``loop.timer_slack_ns``), the bare loop the same.  Per scheduler,
 ``miss_rate_pp_over_bare`` and ``spin_miss_rate_pp_over_bare``: the control loop's miss rate
-minus the bare sleep loop's [percentage points], the target being <= 0.2.  The top level repeats
-the first scheduler's figures under the keys of one scheduler.
+minus the bare sleep loop's [percentage points], the target being <= 0.2.  Each comparison
+alternates the bare and the control loop ``--repeats`` times (``--seconds`` in all, split over
+them): misses are summed, timing figures are medians over the repeats.  The top level repeats the
+first scheduler's figures under the keys of one scheduler.
 """
 from __future__ import annotations
 
@@ -33,6 +36,7 @@ import argparse
 import json
 import os
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -128,21 +132,45 @@ def daemon_loop(period_s: float, seconds: float, controller: str, spin_s: float,
             "state_at_end": s1["state"], "faults": [f.get("cause") for f in s1.get("faults") or []]}
 
 
+def _merged(windows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Repeats of one loop as one: cycles and misses summed (the rate from the sums), the timing
+    figures the medians over the repeats, the per-repeat figures kept in ``repeats``."""
+    cycles = sum(w["cycles"] for w in windows)
+    misses = sum(w["missed_deadlines"] for w in windows)
+    out: dict[str, Any] = {"cycles": cycles, "missed_deadlines": misses, "miss_rate": _rate(misses, cycles)}
+    for key in windows[0]:
+        if key.endswith("_us"):
+            out[key] = statistics.median(w[key] for w in windows)
+    for key in ("state_at_end", "faults"):
+        if key in windows[-1]:
+            out[key] = windows[-1][key]
+    out["repeats"] = windows
+    return out
+
+
 def scheduler_runs(period: float, seconds: float, controller: str, spin: float, priority: int | None,
-                   slack_ns: int | None, work: Path) -> dict[str, Any]:
+                   slack_ns: int | None, work: Path, repeats: int) -> dict[str, Any]:
     """The bare loop and the daemon's loop, sleeping and then sleeping-then-spinning, under one
-    scheduler (``priority`` None: the default policy)."""
+    scheduler (``priority`` None: the default policy).  Each pair alternates ``repeats`` times
+    (bare, daemon, bare, daemon, ...; ``seconds`` split between them), so that a drift of the
+    host's speed over the minutes reaches both alike."""
     out: dict[str, Any] = {"scheduler": "default" if priority is None else f"SCHED_FIFO {priority}",
-                           "timer_slack_ns": slack_ns}
-    out["bare_sleep_loop"] = bare = bare_in_child(period, seconds, 0.0, priority, slack_ns)
-    out["control_loop"] = loop = daemon_loop(period, seconds, controller, 0.0, priority, slack_ns, work / "sleep")
-    out["miss_rate_pp_over_bare"] = 100.0 * (loop["miss_rate"] - bare["miss_rate"])
+                           "timer_slack_ns": slack_ns, "repeats": repeats}
+    each = seconds / repeats
+    waits = [("", 0.0)] + ([("_sleep_then_spin", spin)] if spin > 0 else [])
+    for suffix, spin_s in waits:
+        bare, ctrl = [], []
+        for r in range(repeats):
+            bare.append(bare_in_child(period, each, spin_s, priority, slack_ns))
+            ctrl.append(daemon_loop(period, each, controller, spin_s, priority, slack_ns, work / f"w{suffix}{r}"))
+        b, c = _merged(bare), _merged(ctrl)
+        out["bare_sleep_then_spin_loop" if suffix else "bare_sleep_loop"] = b
+        out[f"control_loop{suffix}"] = c
+        # The target compares with the bare *sleep* loop (the floor of the plain wait).
+        floor = out["bare_sleep_loop"]["miss_rate"]
+        out["spin_miss_rate_pp_over_bare" if suffix else "miss_rate_pp_over_bare"] = 100.0 * (c["miss_rate"] - floor)
     if spin > 0:
         out["spin_s"] = spin
-        out["bare_sleep_then_spin_loop"] = bare_in_child(period, seconds, spin, priority, slack_ns)
-        out["control_loop_sleep_then_spin"] = spun = daemon_loop(period, seconds, controller, spin, priority,
-                                                                 slack_ns, work / "spin")
-        out["spin_miss_rate_pp_over_bare"] = 100.0 * (spun["miss_rate"] - bare["miss_rate"])
     return out
 
 
@@ -167,6 +195,8 @@ def main() -> None:
                     help=f"default policy, SCHED_FIFO {FIFO_PRIORITY} (the real-arm deployments'), or both in turn")
     ap.add_argument("--timer-slack-ns", type=int, default=LoopConfig.timer_slack_ns,
                     help="the loop's timer slack (loop.timer_slack_ns; 0: the kernel's, 50000)")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="alternations of the bare and the control loop per wait (--seconds split over them)")
     ap.add_argument("--bare", action="store_true", help=argparse.SUPPRESS)      # the child of bare_in_child
     ap.add_argument("--priority", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -187,7 +217,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="scorbot-rt-") as tmp:
         for priority in priorities:
             key = "default" if priority is None else "fifo"
-            out[key] = scheduler_runs(period, a.seconds, a.controller, spin, priority, slack, Path(tmp) / key)
+            out[key] = scheduler_runs(period, a.seconds, a.controller, spin, priority, slack, Path(tmp) / key,
+                                      max(1, a.repeats))
     first = out["fifo" if "fifo" in out else "default"]
     out.update({k: v for k, v in first.items() if k != "timer_slack_ns"})
     out["load_average_after"] = os.getloadavg()

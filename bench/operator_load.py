@@ -31,7 +31,12 @@ Prints one JSON object.  The top level is the 100 Hz run under the first schedul
 (``scheduler`` says which), ``1kHz`` the same keys for 1 kHz, and ``default_scheduler`` (with
 ``both``) the same again under the default policy.
 
-    .venv/bin/python bench/operator_load.py [--quick] [--window-s 5] [--tries 20] [--scheduler both]
+    .venv/bin/python bench/operator_load.py [--quick] [--window-s 5] [--tries 20] [--rounds 3] [--scheduler both]
+
+``--rounds``: the loads are measured round after round (quiet, pollers, ..., quiet, pollers, ...),
+and each load's figures are the medians over its rounds (missed deadlines: the sum), so that the
+host's drift reaches the baseline and the loads alike; ``rounds`` in each load keeps the per-round
+figures.
 """
 from __future__ import annotations
 
@@ -40,6 +45,7 @@ import json
 import os
 import signal
 import socket
+import statistics
 import sys
 import tempfile
 import threading
@@ -188,7 +194,7 @@ def fifo_granted() -> bool:
     return ok[0]
 
 
-def measure_rate(period_s: float, window_s: float, tries: int, work: Path, fifo: bool) -> dict[str, Any]:
+def measure_rate(period_s: float, window_s: float, tries: int, work: Path, fifo: bool, rounds: int = 1) -> dict[str, Any]:
     work.mkdir(parents=True, exist_ok=True)
     realtime = ["--set", f"loop.realtime_priority={FIFO_PRIORITY}", "--set", "loop.lock_memory=true"] if fifo else []
     window_cycles = int(round(window_s / period_s))
@@ -202,11 +208,12 @@ def measure_rate(period_s: float, window_s: float, tries: int, work: Path, fifo:
                               "--set", "safety.encoder_jump_floor_rad=0.1", *realtime)
     big = big_trajectory()
     out: dict[str, Any] = {"scheduler": f"SCHED_FIFO {FIFO_PRIORITY}" if fifo else "default", "period_s": period_s,
-                           "window_s": window_s, "window_cycles": window_cycles, "loads": {}}
+                           "window_s": window_s, "window_cycles": window_cycles, "rounds": rounds, "loads": {}}
     try:
         with Client(sock, timeout_s=30.0) as c:
             assert c.request("start").ok
-            reply = c.request("run", {"trajectory": hold((len(LOADS) + 1) * window_s * 3 + 60), "controller": "dhp"})
+            reply = c.request("run", {"trajectory": hold((len(LOADS) * rounds + 1) * window_s * 3 + 60),
+                                              "controller": "dhp"})
             assert reply.ok, reply.message
         while status(sock)["state"] != "RUNNING":
             time.sleep(0.05)
@@ -215,20 +222,31 @@ def measure_rate(period_s: float, window_s: float, tries: int, work: Path, fifo:
         warm = status(sock)["cycle"] + window_cycles
         while status(sock)["cycle"] < warm:
             time.sleep(window_s / 20)
-        for name in LOADS:
-            before = status(sock)
-            load = start_load(name, sock, big)
-            start_cycle = before["cycle"]
-            while status(sock)["cycle"] < start_cycle + window_cycles:
-                time.sleep(window_s / 20)
-            after = status(sock)
-            load.stop()
-            loop = after["loop"]
+        rounds_seen: dict[str, list[dict[str, Any]]] = {name: [] for name in LOADS}
+        for _ in range(rounds):
+            # Every round passes through every load, so a drift of the host's speed over the run
+            # (this kind of machine drifts 3x within minutes) reaches the loads and the quiet
+            # baseline alike; each figure below is the median over the rounds.
+            for name in LOADS:
+                before = status(sock)
+                load = start_load(name, sock, big)
+                start_cycle = before["cycle"]
+                while status(sock)["cycle"] < start_cycle + window_cycles:
+                    time.sleep(window_s / 20)
+                after = status(sock)
+                load.stop()
+                loop = after["loop"]
+                rounds_seen[name].append({
+                    "lateness_p50_us": loop["lateness_p50_s"] * 1e6, "lateness_p99_us": loop["lateness_p99_s"] * 1e6,
+                    "lateness_max_us": loop["lateness_max_s"] * 1e6,
+                    "missed": loop["missed_deadlines"] - before["loop"]["missed_deadlines"],
+                    "cycles": after["cycle"] - start_cycle, "client_requests": load.done, "state": after["state"]})
+        for name, seen in rounds_seen.items():
             out["loads"][name] = {
-                "lateness_p50_us": loop["lateness_p50_s"] * 1e6, "lateness_p99_us": loop["lateness_p99_s"] * 1e6,
-                "lateness_max_us": loop["lateness_max_s"] * 1e6,
-                "missed": loop["missed_deadlines"] - before["loop"]["missed_deadlines"],
-                "cycles": after["cycle"] - start_cycle, "client_requests": load.done, "state": after["state"]}
+                **{k: statistics.median(r[k] for r in seen) for k in ("lateness_p50_us", "lateness_p99_us",
+                                                                       "lateness_max_us")},
+                **{k: sum(r[k] for r in seen) for k in ("missed", "cycles", "client_requests")},
+                "state": seen[-1]["state"], "rounds": seen}
         out["quiet_p99_us"] = out["loads"]["quiet"]["lateness_p99_us"]
         out["estop_latency_cycles"] = estop_latency(sock, period_s, tries)
     finally:
@@ -308,12 +326,15 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="2 s windows, 20 estops (under a minute)")
     ap.add_argument("--window-s", type=float, default=5.0)
     ap.add_argument("--tries", type=int, default=20)
+    ap.add_argument("--rounds", type=int, default=None,
+                    help="passes through every load (medians over them; default 3, --quick 1)")
     ap.add_argument("--scheduler", choices=("fifo", "default", "both"), default=None,
                     help=f"the loop process on SCHED_FIFO {FIFO_PRIORITY} + locked memory (the real-arm deployments'), "
                          "on the default policy, or both in turn (default: both; --quick: fifo where granted)")
     a = ap.parse_args()
     window_s = 2.0 if a.quick else a.window_s
     tries = max(20, a.tries)
+    rounds = max(1, a.rounds if a.rounds is not None else (1 if a.quick else 3))
     granted = fifo_granted()
     wanted = a.scheduler or ("fifo" if a.quick else "both")
     schedulers = {"fifo": [True], "default": [False], "both": [True, False]}[wanted]
@@ -326,8 +347,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="scorbot-load-") as tmp:
         for fifo in schedulers:
             work = Path(tmp) / ("fifo" if fifo else "default")
-            slow = measure_rate(0.01, window_s, tries, work / "100Hz", fifo)
-            fast = measure_rate(0.001, window_s, tries, work / "1kHz", fifo)
+            slow = measure_rate(0.01, window_s, tries, work / "100Hz", fifo, rounds)
+            fast = measure_rate(0.001, window_s, tries, work / "1kHz", fifo, rounds)
             results.append({**slow, "1kHz": fast})
     cost = request_cost(5 if a.quick else 20)
     out = {"bench": "operator_load", "controller": "dhp", "driver": "loopback", "cpus": os.cpu_count(),
