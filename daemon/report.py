@@ -20,7 +20,11 @@ state or display is involved.  Legends sit outside the axes (constrained layout)
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+import os
+import pickle
+import subprocess
+import sys
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -111,62 +115,127 @@ def seed_text(seeds: Sequence[int]) -> str:
 
 def write_report(out_dir: Path, runs: Mapping[str, RunData], *, geometry: Geometry, title: str = "",
                  context: ReportContext = ReportContext(),
-                 seed_indices: Mapping[str, IndexSummary] | None = None) -> list[Path]:
+                 seed_indices: Mapping[str, IndexSummary] | None = None,
+                 workers: int | None = None) -> list[Path]:
     """Write the PNG figures and the indices (CSV, JSON, Markdown) into ``out_dir`` (created).
 
-    Per run ``<name>-fig08a-path.png``, ``<name>-fig08b-operational-errors.png``,
-    ``<name>-fig09-control.png``, ``<name>-fig10-errors.png`` and, for runs that record weights,
-    ``<name>-fig11-weights.png``; for all runs together ``fig15-joint-errors.png``,
+    Per controller, in the order pd, mnn, dhp: ``<name>-fig08a-path.png``,
+    ``<name>-fig08b-operational-errors.png``, ``<name>-fig09-control.png``,
+    ``<name>-fig10-errors.png`` and, for runs with network weights, ``<name>-fig11-weights.png``;
+    then ``fig15-joint-errors.png``,
     ``fig16-filtered-errors.png``, ``indices.csv``, ``indices.json`` and ``indices.md``.
     ``seed_indices`` (controller -> indices of every seed) replaces the runs' own indices in
     Figs. 15-16 and the tables.  Files of the same names in ``out_dir`` are replaced: give each
     report its own folder (:func:`daemon.report_index.claim_report_dir`).  Returns the paths
     written, in that order.
 
+    ``workers``: processes that draw the figures (None: one per CPU, at most
+    :data:`MAX_FIGURE_WORKERS`; 1: this process alone).  Drawing is matplotlib's text layout, a
+    few seconds a figure, and the figures are independent: on 2 CPUs two workers halve a report
+    of 16 figures.  The PNG files are the same bytes either way (tests/test_report.py).
+
     Raises:
         ImportError: matplotlib is missing (with the install hint).
         ValueError: no runs, a run lacks a required field, has fields of inconsistent length, or
-            has no trajectory-phase records.
+            has no trajectory-phase records (before any file is written).
     """
     if not runs:
         raise ValueError("write_report needs at least one run")
-    figure_cls, canvas_cls = matplotlib_classes()
+    matplotlib_classes()        # the install hint now, before any work
     out_dir = Path(out_dir)
+    jobs = _figure_jobs(runs, geometry=geometry, title=title, context=context, seed_indices=seed_indices)
     out_dir.mkdir(parents=True, exist_ok=True)
-    written: list[Path] = []
-
-    def save(fig: "Figure", name: str) -> None:
-        canvas_cls(fig)
-        path = out_dir / name
-        fig.savefig(path, dpi=DPI)
-        written.append(path)
-
-    run_context = context.describe()
-    for name in ordered(list(runs)):
-        rec = trajectory_records(name, runs[name].data)
-        label = _label(title, name.upper(), run_context)
-        save(_fig_path(figure_cls, rec, geometry, label), f"{name}-fig08a-path.png")
-        save(_fig_operational_errors(figure_cls, rec, geometry, label), f"{name}-fig08b-operational-errors.png")
-        save(_fig_control(figure_cls, rec, label), f"{name}-fig09-control.png")
-        save(_fig_errors(figure_cls, rec, label), f"{name}-fig10-errors.png")
-        weights = rec.get("weights")
-        if weights is not None and weights.ndim == 2 and weights.shape[1] > 0:
-            save(_fig_weights(figure_cls, rec, name, label), f"{name}-fig11-weights.png")
+    written = _draw_all(out_dir, jobs, workers)
     summaries = summaries_of(seed_indices if seed_indices is not None else {n: r.indices for n, r in runs.items()})
-    all_context = context.describe(all_seeds=True)
-    spread = any(len(s.seeds) > 1 for s in summaries.values())
-    how = " (bars: median over the seeds, whiskers: min-max)" if spread else ""
-    save(_fig_indices(figure_cls, summaries, ("e_max", "e_rmse"), _label(title, "joint errors (Fig. 15)" + how,
-                                                                         all_context)),
-         "fig15-joint-errors.png")
-    save(_fig_indices(figure_cls, summaries, ("s_max", "s_rmse"), _label(title, "filtered errors (Fig. 16)" + how,
-                                                                         all_context)),
-         "fig16-filtered-errors.png")
-    table_title = _label(title, "quality indices", all_context)
+    table_title = _label(title, "quality indices", context.describe(all_seeds=True))
     written.append(write_indices_csv(out_dir / "indices.csv", summaries))
     written.append(write_indices_json(out_dir / "indices.json", summaries, title=title))
     written.append(write_indices_markdown(out_dir / "indices.md", summaries, title=table_title))
     return written
+
+
+#: At most this many processes draw one report's figures.
+MAX_FIGURE_WORKERS = 4
+#: The folder that holds the ``daemon`` package (the helpers import it from there).
+_PROJECT_ROOT = str(Path(__file__).resolve().parents[1])
+
+#: One figure to draw: (file name, the function that builds it, its arguments after the Figure class).
+FigureJob = tuple[str, Callable[..., "Figure"], tuple[Any, ...]]
+
+
+def _figure_jobs(runs: Mapping[str, RunData], *, geometry: Geometry, title: str, context: ReportContext,
+                 seed_indices: Mapping[str, IndexSummary] | None) -> list[FigureJob]:
+    """Every figure of the report, in the order of the files (each run validated here)."""
+    jobs: list[FigureJob] = []
+    run_context = context.describe()
+    for name in ordered(list(runs)):
+        rec = trajectory_records(name, runs[name].data)
+        label = _label(title, name.upper(), run_context)
+        jobs += [(f"{name}-fig08a-path.png", _fig_path, (rec, geometry, label)),
+                 (f"{name}-fig08b-operational-errors.png", _fig_operational_errors, (rec, geometry, label)),
+                 (f"{name}-fig09-control.png", _fig_control, (rec, label)),
+                 (f"{name}-fig10-errors.png", _fig_errors, (rec, label))]
+        weights = rec.get("weights")
+        if weights is not None and weights.ndim == 2 and weights.shape[1] > 0:
+            jobs.append((f"{name}-fig11-weights.png", _fig_weights, (rec, name, label)))
+    summaries = summaries_of(seed_indices if seed_indices is not None else {n: r.indices for n, r in runs.items()})
+    all_context = context.describe(all_seeds=True)
+    spread = any(len(s.seeds) > 1 for s in summaries.values())
+    how = " (bars: median over the seeds, whiskers: min-max)" if spread else ""
+    jobs += [("fig15-joint-errors.png", _fig_indices,
+              (summaries, ("e_max", "e_rmse"), _label(title, "joint errors (Fig. 15)" + how, all_context))),
+             ("fig16-filtered-errors.png", _fig_indices,
+              (summaries, ("s_max", "s_rmse"), _label(title, "filtered errors (Fig. 16)" + how, all_context)))]
+    return jobs
+
+
+def _draw_all(out_dir: Path, jobs: list[FigureJob], workers: int | None) -> list[Path]:
+    n = min(len(jobs), MAX_FIGURE_WORKERS, os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    n = min(n, len(jobs))
+    if n <= 1:
+        return [draw_figure(out_dir, *job) for job in jobs]
+    where = out_dir.resolve()       # the helpers run in the project's folder
+    # Round robin: job i goes to share i % n; share 0 is drawn here, the others by helper
+    # processes (daemon/report_worker.py) started first, so all draw at once.
+    shares = [jobs[k::n] for k in range(n)]
+    helpers = []
+    try:
+        for share in shares[1:]:
+            proc = subprocess.Popen([sys.executable, "-m", "daemon.report_worker"], stdin=subprocess.PIPE,
+                                    stdout=subprocess.PIPE, cwd=_PROJECT_ROOT)
+            helpers.append(proc)
+            # The share goes in whole before the next helper starts; its answer is read below.
+            assert proc.stdin is not None
+            proc.stdin.write(pickle.dumps((where, share)))
+            proc.stdin.close()
+        drawn = [[draw_figure(out_dir, *job) for job in shares[0]]]
+        for proc in helpers:
+            assert proc.stdout is not None
+            answer = proc.stdout.read()
+            code = proc.wait()
+            if code != 0 or not answer:
+                raise RuntimeError(f"a figure-drawing helper process failed (exit code {code}); "
+                                   "run with workers=1 to see the error in this process")
+            kind, value = pickle.loads(answer)
+            if kind == "error":
+                raise value
+            drawn.append(value)
+    finally:
+        for proc in helpers:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return [out_dir / name for name, _, _ in jobs]
+
+
+def draw_figure(out_dir: Path, name: str, build: Callable[..., "Figure"], args: tuple[Any, ...]) -> Path:
+    """Build one figure with ``build(Figure, *args)`` and save it as ``out_dir/name`` (PNG, :data:`DPI`)."""
+    figure_cls, canvas_cls = matplotlib_classes()
+    fig = build(figure_cls, *args)
+    canvas_cls(fig)
+    path = Path(out_dir) / name
+    fig.savefig(path, dpi=DPI)
+    return path
 
 
 def _label(title: str, what: str, context: str) -> str:

@@ -2,7 +2,8 @@
 are not asserted: this machine is shared).  A refactoring once broke bench/scenario_speed.py
 (it wrapped a method that had moved) and nothing noticed until the next measurement.
 
-bench/status_polling.py is left out: it needs a 24 s run of a real daemon.
+bench/status_polling.py is left out: it needs a 24 s run of a real daemon; bench/report_speed.py too
+(two whole reports; tests/test_report.py draws through the same helper processes).
 """
 from __future__ import annotations
 

@@ -113,6 +113,29 @@ def test_json_numbers_equal_the_inputs(written, runs):
         assert QualityIndices.from_dict(doc["controllers"][ctrl]["table1"]) == TABLE1[ctrl]
 
 
+def test_figures_drawn_by_helper_processes_are_the_same_bytes_in_the_same_order(runs, tmp_path):
+    jobs = [j for j in report._figure_jobs(runs, geometry=GEOM, title="t", context=report.ReportContext(),
+                                           seed_indices=None) if j[0].startswith("fig1")]
+    assert [j[0] for j in jobs] == ["fig15-joint-errors.png", "fig16-filtered-errors.png"]
+    alone, shared = tmp_path / "alone", tmp_path / "shared"
+    for d in (alone, shared):
+        d.mkdir()
+    one = report._draw_all(alone, jobs, workers=1)
+    two = report._draw_all(shared, jobs, workers=2)          # the second figure: a helper process
+    assert [p.name for p in one] == [p.name for p in two] == [j[0] for j in jobs]
+    assert [p.parent for p in two] == [shared, shared]
+    assert [p.read_bytes() for p in one] == [p.read_bytes() for p in two]
+
+
+def test_an_error_in_a_helper_process_is_raised_in_the_caller(runs, tmp_path):
+    good = next(j for j in report._figure_jobs(runs, geometry=GEOM, title="t", context=report.ReportContext(),
+                                               seed_indices=None) if j[0] == "fig15-joint-errors.png")
+    bad = ("bad.png", report._fig_indices, (None, ("e_max",), "t"))    # drawn by the helper: share 1
+    with pytest.raises(AttributeError):
+        report._draw_all(tmp_path, [good, bad], workers=2)
+    assert not (tmp_path / "bad.png").exists()
+
+
 def test_a_controller_outside_table1_has_empty_reference_cells(tmp_path):
     indices = {"custom": synthetic_run(4, 0, n=200).indices}
     rows = list(csv.DictReader(report.write_indices_csv(tmp_path / "i.csv", indices).open()))
