@@ -25,6 +25,7 @@ import json
 import math
 import os
 import re
+import socket
 import time
 import signal
 import threading
@@ -112,7 +113,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, workers: int = 2, scheduler: st
         ImportError: dask.distributed or pyarrow missing (the ``research`` extra).
         KeyboardInterrupt: see above.
     """
-    if scheduler is not None and not SCHEDULER_RE.match(scheduler):
+    if scheduler is not None and not (SCHEDULER_RE.match(scheduler) and 0 < int(scheduler.rpartition(":")[2]) < 65536):
         raise SweepError(f"--scheduler {scheduler!r}: give the scheduler's address as tcp://HOST:PORT")
     if scheduler is None and workers < 0:
         raise SweepError(f"--workers {workers}: give 0 (this process) or more worker processes")
@@ -154,6 +155,17 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, workers: int = 2, scheduler: st
     return SweepOutcome(total, skipped, len(tasks), failed, time.perf_counter() - t0, out_dir, figures)
 
 
+def _reachable(address: str, timeout_s: float) -> None:
+    """Connect to ``tcp://HOST:PORT`` and close again.
+
+    Raises:
+        OSError: nothing accepts there (refused at once, or no answer within ``timeout_s``).
+    """
+    host, _, port = address[len("tcp://"):].rpartition(":")
+    with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+        pass
+
+
 def _execute(tasks: Sequence[PointTask], *, workers: int, scheduler: str | None) -> Iterator[dict[str, Any]]:
     """Rows as the points finish: in this process (workers == 0) or on a dask cluster."""
     if not tasks:
@@ -175,6 +187,9 @@ def _execute(tasks: Sequence[PointTask], *, workers: int, scheduler: str | None)
             client = Client(cluster)
         else:
             try:
+                # A plain connect first: a refused port answers at once, where dask's Client
+                # retries for its whole timeout (20 s of waiting for nothing).
+                _reachable(scheduler, CONNECT_TIMEOUT_S)
                 client = Client(scheduler, timeout=CONNECT_TIMEOUT_S)
             except (OSError, TimeoutError) as exc:
                 raise SweepError(f"no dask scheduler answers at {scheduler} ({exc}); start one "

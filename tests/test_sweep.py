@@ -158,6 +158,8 @@ def test_another_specs_folder_and_a_bad_scheduler_are_refused(spec_file, tmp_pat
         run_sweep(spec, tmp_path / "a", workers=0)
     with pytest.raises(SweepError, match="tcp://HOST:PORT"):
         run_sweep(spec, tmp_path / "b", scheduler="localhost:8786")
+    with pytest.raises(SweepError, match="tcp://HOST:PORT"):
+        run_sweep(spec, tmp_path / "b", scheduler="tcp://localhost:99999")      # no such TCP port
     with pytest.raises(SweepError, match="no dask scheduler answers at tcp://127.0.0.1:9"):
         run_sweep(spec, tmp_path / "c", scheduler="tcp://127.0.0.1:9")     # loopback, nothing listens
 
