@@ -47,8 +47,8 @@ def main() -> None:
                 figures = sum(p.suffix == ".png" for p in paths)
     one, shared = statistics.median(times["one_process"]), statistics.median(times["shared"])
     print(json.dumps({"bench": "report_speed", "controllers": a.controllers, "figures": figures,
-                      "cpus": os.cpu_count(), "workers_default": min(figures, report.MAX_FIGURE_WORKERS,
-                                                                     os.cpu_count() or 1),
+                      "cpus": os.cpu_count(),
+                      "workers_default": min(figures, report.MAX_FIGURE_WORKERS, report.usable_cpus()),
                       "one_process_s": times["one_process"], "shared_s": times["shared"],
                       "one_process_median_s": one, "shared_median_s": shared, "ratio": one / shared,
                       "load_average": os.getloadavg()}, indent=1))

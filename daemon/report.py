@@ -129,7 +129,7 @@ def write_report(out_dir: Path, runs: Mapping[str, RunData], *, geometry: Geomet
     report its own folder (:func:`daemon.report_index.claim_report_dir`).  Returns the paths
     written, in that order.
 
-    ``workers``: processes that draw the figures (None: one per CPU, at most
+    ``workers``: processes that draw the figures (None: one per usable CPU, at most
     :data:`MAX_FIGURE_WORKERS`; 1: this process alone).  Drawing is matplotlib's text layout, a
     few seconds a figure, and the figures are independent: on 2 CPUs two workers halve a report
     of 16 figures.  The PNG files are the same bytes either way (tests/test_report.py).
@@ -190,7 +190,7 @@ def _figure_jobs(runs: Mapping[str, RunData], *, geometry: Geometry, title: str,
 
 
 def _draw_all(out_dir: Path, jobs: list[FigureJob], workers: int | None) -> list[Path]:
-    n = min(len(jobs), MAX_FIGURE_WORKERS, os.cpu_count() or 1) if workers is None else max(1, int(workers))
+    n = min(len(jobs), MAX_FIGURE_WORKERS, usable_cpus()) if workers is None else max(1, int(workers))
     n = min(n, len(jobs))
     if n <= 1:
         return [draw_figure(out_dir, *job) for job in jobs]
@@ -226,6 +226,13 @@ def _draw_all(out_dir: Path, jobs: list[FigureJob], workers: int | None) -> list
                 proc.kill()
                 proc.wait()
     return [out_dir / name for name, _, _ in jobs]
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on (its affinity, e.g. a container's or a unit's
+    CPUAffinity=), else the machine's count."""
+    getter = getattr(os, "sched_getaffinity", None)
+    return len(getter(0)) if getter is not None else (os.cpu_count() or 1)
 
 
 def draw_figure(out_dir: Path, name: str, build: Callable[..., "Figure"], args: tuple[Any, ...]) -> Path:
