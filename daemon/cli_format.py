@@ -55,12 +55,31 @@ def format_status(status: Mapping[str, Any]) -> str:
     tel = status.get("telemetry")
     if tel:
         lines.append(f"telemetry  {format_telemetry(tel)}")
+    rt = status.get("realtime")
+    if rt:
+        lines.append(f"realtime   {format_realtime(rt)}")
     loop = status.get("loop") or {}
     if loop:
         lines.append(f"loop       lateness p50 {1e3 * loop.get('lateness_p50_s', 0.0):.3f} ms, "
                      f"p99 {1e3 * loop.get('lateness_p99_s', 0.0):.3f} ms, "
                      f"exec p99 {1e3 * loop.get('exec_p99_s', 0.0):.3f} ms, missed {loop.get('missed_deadlines', 0)}")
     return "\n".join(lines)
+
+
+def format_realtime(rt: Mapping[str, Any]) -> str:
+    """The loop process's real-time settings (the status's ``realtime``) in one line."""
+    parts = [f"SCHED_FIFO {rt['priority']}" if rt.get("priority") else "default scheduler"]
+    if rt.get("lock_memory"):
+        parts.append("memory locked")
+    if rt.get("cpu_affinity") is not None:
+        parts.append("CPUs " + ",".join(str(c) for c in rt["cpu_affinity"]))
+    slack = rt.get("timer_slack_ns")
+    parts.append("kernel timer slack" if slack is None else f"timer slack {slack} ns")
+    if rt.get("spin_wait_s"):
+        parts.append(f"spin {1e6 * float(rt['spin_wait_s']):.0f} us")
+    line = ", ".join(parts)
+    refused = rt.get("not_granted") or []
+    return line + (f"; NOT GRANTED: {'; '.join(refused)}" if refused else "")
 
 
 def format_telemetry(tel: Mapping[str, Any]) -> str:

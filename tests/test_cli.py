@@ -106,8 +106,12 @@ def short_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_status_and_watch(daemon: Daemon) -> None:
     code, out, _ = ctl(daemon, "status")
     assert code == 0 and "state      DISABLED" in out
+    # The loopback deployment asks for no priority: what the loop process runs with, said.
+    assert "realtime   default scheduler, timer slack 1000 ns" in out and "NOT GRANTED" not in out
     code, out, _ = ctl(daemon, "status", "--json")
     assert code == 0 and json.loads(out)["data"]["state"] == "DISABLED"
+    assert json.loads(out)["data"]["realtime"] == {"priority": None, "lock_memory": False, "cpu_affinity": None,
+                                                   "timer_slack_ns": 1000, "spin_wait_s": 0.0, "not_granted": []}
     code, out, _ = ctl(daemon, "watch", "--count", "3", "--interval", "0.05")
     lines = out.splitlines()
     assert code == 0 and len(lines) == 3 and all(ln.startswith("DISABLED") for ln in lines)

@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from controller.arm import ArmConfig
 from daemon import protocol
 from daemon.operator import OperatorReply, OperatorRequest
-from daemon.server_process.operator_server import CommandHandler, OperatorServer
+from daemon.server_process.operator_server import CommandHandler, OperatorServer, Peer
 
 
 @dataclass
@@ -287,3 +287,24 @@ def test_fuzzed_input_never_kills_the_server(served, chunks: list[bytes]) -> Non
         s.sendall(b"\n")
     with connect(server) as s:
         assert ask(s, protocol.encode_request("ping"))["ok"]
+
+
+def test_status_says_which_real_time_settings_the_system_refused() -> None:
+    """A real-arm deployment relies on SCHED_FIFO: when it was not granted, status says so (the
+    log says it once at start; the status says it every time an operator looks)."""
+    from daemon.cli_format import format_realtime
+    from daemon.loop import LoopConfig
+
+    loop = FakeLoop()
+    loop.realtime_warnings = ["SCHED_FIFO priority 70 not granted (Operation not permitted); give the service "
+                              "CAP_SYS_NICE or LimitRTPRIO in its unit"]
+    handler = CommandHandler(loop, arm=ArmConfig(), run_root=None,
+                             loop_config=LoopConfig(realtime_priority=70, lock_memory=True, cpu_affinity=(1,)))
+    rt = handler(protocol.Request("status", {}, 1), Peer(1, 0, 0)).data["realtime"]
+    assert rt == {"priority": 70, "lock_memory": True, "cpu_affinity": [1], "timer_slack_ns": 1000,
+                  "spin_wait_s": 0.0, "not_granted": loop.realtime_warnings}
+    line = format_realtime(rt)
+    assert line.startswith("SCHED_FIFO 70, memory locked, CPUs 1, timer slack 1000 ns; NOT GRANTED: SCHED_FIFO")
+    assert "LimitRTPRIO" in line
+    assert CommandHandler(FakeLoop(), arm=ArmConfig(), run_root=None)(
+        protocol.Request("status", {}, 2), Peer(1, 0, 0)).data.get("realtime") is None   # no config: no claim

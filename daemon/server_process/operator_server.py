@@ -86,15 +86,19 @@ class CommandHandler:
     later) and gets an ``internal`` reply saying so; the daemon keeps serving.  ``status_period_s``
     (the loop period) paces a client that polls status faster than the loop publishes it.
     ``telemetry`` (the writer) adds the status's ``telemetry`` health and completes its
-    ``last_result`` with the writer's final result (daemon/run_outcome.py).
+    ``last_result`` with the writer's final result (daemon/run_outcome.py).  ``loop_config``
+    adds the status's ``realtime``: the real-time settings the loop process asked for and the
+    ones the system refused (the loop's ``realtime_warnings``), so an operator sees whether the
+    isolation the deployment relies on is in force.
     """
 
     def __init__(self, loop: LoopPort, *, arm: ArmConfig, run_root: Path | None,
                  reply_timeout_s: float = 5.0, status_period_s: float = 0.0,
-                 telemetry: TelemetryPort | None = None) -> None:
+                 telemetry: TelemetryPort | None = None, loop_config: Any = None) -> None:
         self.loop, self.arm, self.run_root, self.reply_timeout_s = loop, arm, run_root, reply_timeout_s
         self.status_period_s = status_period_s
         self.telemetry = telemetry
+        self.loop_config = loop_config
         self._status_cache: tuple[Any, dict[str, Any]] | None = None
 
     def __call__(self, request: Request, peer: Peer) -> Reply:
@@ -115,6 +119,14 @@ class CommandHandler:
             return self._submit(op, request, peer)
         return self._submit(OperatorRequest(request.cmd, peer_uid=peer.uid, source="socket"), request, peer)
 
+    def _realtime(self) -> dict[str, Any]:
+        cfg = self.loop_config
+        affinity = getattr(cfg, "cpu_affinity", None)
+        return {"priority": getattr(cfg, "realtime_priority", None), "lock_memory": bool(getattr(cfg, "lock_memory", False)),
+                "cpu_affinity": None if affinity is None else list(affinity),
+                "timer_slack_ns": getattr(cfg, "timer_slack_ns", None), "spin_wait_s": getattr(cfg, "spin_wait_s", 0.0),
+                "not_granted": [str(w) for w in getattr(self.loop, "realtime_warnings", [])]}
+
     def _status_dict(self) -> dict[str, Any]:
         # A client asking again before the loop has published a new snapshot waits one period
         # (sleeping, without the GIL) instead of spinning: polling "as fast as it can" then costs
@@ -127,10 +139,14 @@ class CommandHandler:
         if cached is None or cached[0] is not snap:
             cached = (snap, protocol.plain_json(snap.to_dict()))
             self._status_cache = cached
-        if self.telemetry is None:
+        if self.telemetry is None and self.loop_config is None:
             return cached[1]
-        # The writer's view changes without the loop (a retry succeeds): joined on every read.
         data = dict(cached[1])
+        if self.loop_config is not None:
+            data["realtime"] = self._realtime()
+        if self.telemetry is None:
+            return data
+        # The writer's view changes without the loop (a retry succeeds): joined on every read.
         data["telemetry"] = protocol.plain_json(self.telemetry.health().to_dict())
         last = data.get("last_result")
         if last is not None:
