@@ -143,10 +143,10 @@ def write_report(out_dir: Path, runs: Mapping[str, RunData], *, geometry: Geomet
         raise ValueError("write_report needs at least one run")
     matplotlib_classes()        # the install hint now, before any work
     out_dir = Path(out_dir)
-    jobs = _figure_jobs(runs, geometry=geometry, title=title, context=context, seed_indices=seed_indices)
+    summaries = summaries_of(seed_indices if seed_indices is not None else {n: r.indices for n, r in runs.items()})
+    jobs = _figure_jobs(runs, summaries, geometry=geometry, title=title, context=context)
     out_dir.mkdir(parents=True, exist_ok=True)
     written = _draw_all(out_dir, jobs, workers)
-    summaries = summaries_of(seed_indices if seed_indices is not None else {n: r.indices for n, r in runs.items()})
     table_title = _label(title, "quality indices", context.describe(all_seeds=True))
     written.append(write_indices_csv(out_dir / "indices.csv", summaries))
     written.append(write_indices_json(out_dir / "indices.json", summaries, title=title))
@@ -163,9 +163,10 @@ _PROJECT_ROOT = str(Path(__file__).resolve().parents[1])
 FigureJob = tuple[str, Callable[..., "Figure"], tuple[Any, ...]]
 
 
-def _figure_jobs(runs: Mapping[str, RunData], *, geometry: Geometry, title: str, context: ReportContext,
-                 seed_indices: Mapping[str, IndexSummary] | None) -> list[FigureJob]:
-    """Every figure of the report, in the order of the files (each run validated here)."""
+def _figure_jobs(runs: Mapping[str, RunData], summaries: Mapping[str, IndexSummary], *, geometry: Geometry,
+                 title: str, context: ReportContext) -> list[FigureJob]:
+    """Every figure of the report, in the order of the files (each run validated here);
+    ``summaries``: the indices of Figs. 15-16."""
     jobs: list[FigureJob] = []
     run_context = context.describe()
     for name in ordered(list(runs)):
@@ -178,7 +179,6 @@ def _figure_jobs(runs: Mapping[str, RunData], *, geometry: Geometry, title: str,
         weights = rec.get("weights")
         if weights is not None and weights.ndim == 2 and weights.shape[1] > 0:
             jobs.append((f"{name}-fig11-weights.png", _fig_weights, (rec, name, label)))
-    summaries = summaries_of(seed_indices if seed_indices is not None else {n: r.indices for n, r in runs.items()})
     all_context = context.describe(all_seeds=True)
     spread = any(len(s.seeds) > 1 for s in summaries.values())
     how = " (bars: median over the seeds, whiskers: min-max)" if spread else ""

@@ -114,8 +114,9 @@ def test_json_numbers_equal_the_inputs(written, runs):
 
 
 def test_figures_drawn_by_helper_processes_are_the_same_bytes_in_the_same_order(runs, tmp_path):
-    jobs = [j for j in report._figure_jobs(runs, geometry=GEOM, title="t", context=report.ReportContext(),
-                                           seed_indices=None) if j[0].startswith("fig1")]
+    summaries = report.summaries_of({n: r.indices for n, r in runs.items()})
+    jobs = [j for j in report._figure_jobs(runs, summaries, geometry=GEOM, title="t", context=report.ReportContext())
+            if j[0].startswith("fig1")]
     assert [j[0] for j in jobs] == ["fig15-joint-errors.png", "fig16-filtered-errors.png"]
     alone, shared = tmp_path / "alone", tmp_path / "shared"
     for d in (alone, shared):
@@ -128,8 +129,9 @@ def test_figures_drawn_by_helper_processes_are_the_same_bytes_in_the_same_order(
 
 
 def test_an_error_in_a_helper_process_is_raised_in_the_caller(runs, tmp_path):
-    good = next(j for j in report._figure_jobs(runs, geometry=GEOM, title="t", context=report.ReportContext(),
-                                               seed_indices=None) if j[0] == "fig15-joint-errors.png")
+    summaries = report.summaries_of({n: r.indices for n, r in runs.items()})
+    good = next(j for j in report._figure_jobs(runs, summaries, geometry=GEOM, title="t",
+                                               context=report.ReportContext()) if j[0] == "fig15-joint-errors.png")
     bad = ("bad.png", report._fig_indices, (None, ("e_max",), "t"))    # drawn by the helper: share 1
     with pytest.raises(AttributeError):
         report._draw_all(tmp_path, [good, bad], workers=2)
