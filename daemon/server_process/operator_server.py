@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import structlog
 
@@ -36,6 +36,9 @@ from daemon.protocol import Reply, Request
 from daemon.thread_names import named
 from daemon.run_outcome import with_final_result
 from daemon.safety import Event, State, refusal_in
+
+if TYPE_CHECKING:
+    from daemon.loop import LoopConfig     # its settings only; the loop core runs in the other process
 
 log = structlog.get_logger("scorbotd.server")
 
@@ -94,7 +97,7 @@ class CommandHandler:
 
     def __init__(self, loop: LoopPort, *, arm: ArmConfig, run_root: Path | None,
                  reply_timeout_s: float = 5.0, status_period_s: float = 0.0,
-                 telemetry: TelemetryPort | None = None, loop_config: Any = None) -> None:
+                 telemetry: TelemetryPort | None = None, loop_config: LoopConfig | None = None) -> None:
         self.loop, self.arm, self.run_root, self.reply_timeout_s = loop, arm, run_root, reply_timeout_s
         self.status_period_s = status_period_s
         self.telemetry = telemetry
@@ -121,10 +124,10 @@ class CommandHandler:
 
     def _realtime(self) -> dict[str, Any]:
         cfg = self.loop_config
-        affinity = getattr(cfg, "cpu_affinity", None)
-        return {"priority": getattr(cfg, "realtime_priority", None), "lock_memory": bool(getattr(cfg, "lock_memory", False)),
-                "cpu_affinity": None if affinity is None else list(affinity),
-                "timer_slack_ns": getattr(cfg, "timer_slack_ns", None), "spin_wait_s": getattr(cfg, "spin_wait_s", 0.0),
+        return {"priority": cfg.realtime_priority, "lock_memory": cfg.lock_memory,
+                "cpu_affinity": None if cfg.cpu_affinity is None else list(cfg.cpu_affinity),
+                "timer_slack_ns": cfg.timer_slack_ns, "spin_wait_s": cfg.spin_wait_s,
+                # The loop process reports its refusals after its first cycle (LoopProxy).
                 "not_granted": [str(w) for w in getattr(self.loop, "realtime_warnings", [])]}
 
     def _status_dict(self) -> dict[str, Any]:
