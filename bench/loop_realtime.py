@@ -36,7 +36,6 @@ import argparse
 import json
 import os
 import signal
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -56,7 +55,7 @@ from daemon.clock import RealClock  # noqa: E402
 from daemon.demo import start_daemon  # noqa: E402
 from daemon.loop import LoopConfig  # noqa: E402
 from daemon.realtime import apply_realtime, timer_slack_ns  # noqa: E402
-from operator_load import FIFO_PRIORITY, fifo_granted  # noqa: E402  (one probe, one priority for both benches)
+from operator_load import FIFO_PRIORITY, fifo_granted, merged_windows, timing_daemon_args  # noqa: E402  (shared)
 from operator_load import status as _status  # noqa: E402
 
 
@@ -99,15 +98,9 @@ def daemon_loop(period_s: float, seconds: float, controller: str, spin_s: float,
     """A scorbotd running paper.yaml: the loop process's figures over ``seconds`` of RUNNING."""
     work.mkdir(parents=True, exist_ok=True)
     window = max(16, int(round(seconds / period_s)))
-    sets = {"driver.override.sim.absolute_encoders": "true", "loop.period_s": repr(period_s),
-            "loop.stats_window_cycles": str(window), "loop.overrun_fault_count": "100000",
-            "loop.spin_wait_s": repr(spin_s), "loop.timer_slack_ns": "null" if slack_ns is None else str(slack_ns),
-            # A lateness spike of a loaded host lets the loopback plant move further in one cycle
-            # than the encoder-jump check allows at 1 kHz (it would fault the run).
-            "safety.encoder_jump_floor_rad": "0.1"}
-    if priority is not None:
-        sets.update({"loop.realtime_priority": str(priority), "loop.lock_memory": "true"})
-    args = [a for k, v in sets.items() for a in ("--set", f"{k}={v}")]
+    args = timing_daemon_args(period_s, window, priority is not None,
+                              {"loop.spin_wait_s": repr(spin_s),
+                               "loop.timer_slack_ns": "null" if slack_ns is None else str(slack_ns)})
     proc, sock = start_daemon(work, work / "scorbotd.log", *args)
     try:
         with Client(sock, timeout_s=30.0) as c:
@@ -135,16 +128,10 @@ def daemon_loop(period_s: float, seconds: float, controller: str, spin_s: float,
 def _merged(windows: list[dict[str, Any]]) -> dict[str, Any]:
     """Repeats of one loop as one: cycles and misses summed (the rate from the sums), the timing
     figures the medians over the repeats, the per-repeat figures kept in ``repeats``."""
-    cycles = sum(w["cycles"] for w in windows)
-    misses = sum(w["missed_deadlines"] for w in windows)
-    out: dict[str, Any] = {"cycles": cycles, "missed_deadlines": misses, "miss_rate": _rate(misses, cycles)}
-    for key in windows[0]:
-        if key.endswith("_us"):
-            out[key] = statistics.median(w[key] for w in windows)
-    for key in ("state_at_end", "faults"):
-        if key in windows[-1]:
-            out[key] = windows[-1][key]
-    out["repeats"] = windows
+    out = merged_windows(windows, medians=tuple(k for k in windows[0] if k.endswith("_us")),
+                         sums=("cycles", "missed_deadlines"), last=("state_at_end", "faults"))
+    out["miss_rate"] = _rate(out["missed_deadlines"], out["cycles"])
+    out["repeats"] = out.pop("rounds")
     return out
 
 

@@ -194,18 +194,40 @@ def fifo_granted() -> bool:
     return ok[0]
 
 
+def timing_daemon_args(period_s: float, stats_window_cycles: int, fifo: bool,
+                       more: dict[str, str] | None = None) -> list[str]:
+    """scorbotd's ``--set`` arguments for a timing bench (this one and bench/loop_realtime.py):
+    loopback with absolute encoders (no homing), the period, loop statistics over exactly
+    ``stats_window_cycles``, no overrun fault, SCHED_FIFO with locked memory when ``fifo``, and
+    ``more`` (dotted key -> value)."""
+    sets = {"driver.override.sim.absolute_encoders": "true", "loop.period_s": repr(period_s),
+            "loop.stats_window_cycles": str(stats_window_cycles), "loop.overrun_fault_count": "100000",
+            # These benches measure timing: a lateness spike of a loaded host lets the loopback
+            # plant move further in one cycle than the encoder-jump check allows at 1 kHz (it
+            # would fault the run).
+            "safety.encoder_jump_floor_rad": "0.1"}
+    if fifo:
+        sets.update({"loop.realtime_priority": str(FIFO_PRIORITY), "loop.lock_memory": "true"})
+    sets.update(more or {})
+    return [a for k, v in sets.items() for a in ("--set", f"{k}={v}")]
+
+
+def merged_windows(windows: list[dict[str, Any]], *, medians: tuple[str, ...], sums: tuple[str, ...],
+                   last: tuple[str, ...] = ()) -> dict[str, Any]:
+    """Repeated windows of one measurement as one: ``medians`` the medians over the windows,
+    ``sums`` their sums, ``last`` the last window's values; the windows kept as ``rounds``."""
+    out: dict[str, Any] = {k: statistics.median(w[k] for w in windows) for k in medians}
+    out.update({k: sum(w[k] for w in windows) for k in sums})
+    out.update({k: windows[-1][k] for k in last if k in windows[-1]})
+    out["rounds"] = windows
+    return out
+
+
 def measure_rate(period_s: float, window_s: float, tries: int, work: Path, fifo: bool, rounds: int = 1) -> dict[str, Any]:
     work.mkdir(parents=True, exist_ok=True)
-    realtime = ["--set", f"loop.realtime_priority={FIFO_PRIORITY}", "--set", "loop.lock_memory=true"] if fifo else []
     window_cycles = int(round(window_s / period_s))
-    proc, sock = start_daemon(work, work / "scorbotd.log", "--set", "driver.override.sim.absolute_encoders=true",
-                              "--set", f"loop.period_s={period_s}", "--set", "loop.telemetry_chunk_cycles=10",
-                              "--set", f"loop.stats_window_cycles={window_cycles}",
-                              "--set", "loop.overrun_fault_count=100000",
-                              # This bench measures timing: a lateness spike of the loaded build
-                              # host lets the loopback plant move further in one cycle than the
-                              # encoder-jump check allows at 1 kHz (it would fault the run).
-                              "--set", "safety.encoder_jump_floor_rad=0.1", *realtime)
+    proc, sock = start_daemon(work, work / "scorbotd.log",
+                              *timing_daemon_args(period_s, window_cycles, fifo, {"loop.telemetry_chunk_cycles": "10"}))
     big = big_trajectory()
     out: dict[str, Any] = {"scheduler": f"SCHED_FIFO {FIFO_PRIORITY}" if fifo else "default", "period_s": period_s,
                            "window_s": window_s, "window_cycles": window_cycles, "rounds": rounds, "loads": {}}
@@ -242,11 +264,8 @@ def measure_rate(period_s: float, window_s: float, tries: int, work: Path, fifo:
                     "missed": loop["missed_deadlines"] - before["loop"]["missed_deadlines"],
                     "cycles": after["cycle"] - start_cycle, "client_requests": load.done, "state": after["state"]})
         for name, seen in rounds_seen.items():
-            out["loads"][name] = {
-                **{k: statistics.median(r[k] for r in seen) for k in ("lateness_p50_us", "lateness_p99_us",
-                                                                       "lateness_max_us")},
-                **{k: sum(r[k] for r in seen) for k in ("missed", "cycles", "client_requests")},
-                "state": seen[-1]["state"], "rounds": seen}
+            out["loads"][name] = merged_windows(seen, medians=("lateness_p50_us", "lateness_p99_us", "lateness_max_us"),
+                                                sums=("missed", "cycles", "client_requests"), last=("state",))
         out["quiet_p99_us"] = out["loads"]["quiet"]["lateness_p99_us"]
         out["estop_latency_cycles"] = estop_latency(sock, period_s, tries)
     finally:
