@@ -8,13 +8,13 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from daemon import cli, cli_format
 from daemon.cli import Client, DaemonUnreachable
+from support.processes import wait_until
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,11 +61,7 @@ class Daemon:
             return c.request("status").data
 
     def wait_until(self, cond, what: str, limit_s: float = 60.0) -> None:
-        deadline = time.monotonic() + limit_s          # a generous bound on a loaded machine, not a timing test
-        while not cond():
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out waiting for {what}; log: {self.log()[-2000:]}")
-            time.sleep(0.05)
+        wait_until(cond, what, limit_s, self.log)
 
     def log(self) -> str:
         return self.stderr_path.read_text(errors="replace")

@@ -14,6 +14,7 @@ import yaml
 from daemon.telemetry import load_run
 from drivers.emulators.firmware_box import F_CPU_HZ, PWM_PERIOD_CYCLES
 from support.firmware_daemon import BOX_WATCHDOG_MS, START_Q, FirmwareDaemon
+from support.processes import loop_process_pid
 
 pytestmark = [pytest.mark.firmware, pytest.mark.slow]
 
@@ -60,12 +61,6 @@ def test_scorbotd_starts_homes_and_runs_a_trajectory_through_the_firmware(tmp_pa
     assert exit_code == 0, d.log()[-3000:]
 
 
-def _loop_pid(pid: int) -> int:
-    children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
-    assert len(children) == 1, f"scorbotd should have one child (the loop process), has {children}"
-    return int(children[0])
-
-
 def test_killing_the_loop_process_leaves_the_firmware_watchdog_to_switch_the_drives_off(tmp_path: Path) -> None:
     """docs/safety.md "The two processes": the loop process dies -> the service reports FAULT and
     exits 1, and the box's own watchdog (the firmware's, not the daemon's) takes the drive off the
@@ -78,7 +73,7 @@ def test_killing_the_loop_process_leaves_the_firmware_watchdog_to_switch_the_dri
         # Powered and holding against gravity: the H-bridges are driven.
         d.wait_until(lambda: any(off >= box.avr_cycle - 2 * PWM_PERIOD_CYCLES for off in box.pwm_off_cycle),
                      "the hold law to drive the motors", 60.0)
-        os.kill(_loop_pid(d.proc.pid), signal.SIGKILL)
+        os.kill(loop_process_pid(d.proc.pid), signal.SIGKILL)
         killed_cycle = box.avr_cycle
         assert d.proc.wait(timeout=60) == 1
         assert "loop_process_died" in d.log()

@@ -18,6 +18,7 @@ import pytest
 from daemon import protocol
 from daemon.cli import Client, DaemonUnreachable
 from daemon.ipc import stop_datagram
+from support.processes import loop_process_pid
 from test_cli import ROOT, SHORT, Daemon, ctl
 
 sys.path.insert(0, str(ROOT / "bench"))
@@ -32,9 +33,7 @@ LONG = {"format": 1, "name": "long", "points": {"S": [0.0, 0.4, -0.9], "G": [0.1
 
 
 def loop_pid(d: Daemon) -> int:
-    children = Path(f"/proc/{d.proc.pid}/task/{d.proc.pid}/children").read_text().split()
-    assert len(children) == 1, f"scorbotd should have one child (the loop process), has {children}"
-    return int(children[0])
+    return loop_process_pid(d.proc.pid)
 
 
 def request(d: Daemon, cmd: str, args: dict | None = None) -> protocol.Reply:

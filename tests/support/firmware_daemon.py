@@ -13,7 +13,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import yaml
@@ -25,6 +24,7 @@ from daemon import cli
 from daemon.safety import SafetyConfig
 from drivers.emulators.firmware_box import FirmwareBoxHandle, start_firmware_box
 from drivers.sim_arm import SimArmOptions
+from support.processes import wait_until
 
 ROOT = Path(__file__).resolve().parents[2]
 #: Power-up pose of the simulated arm [rad]: the upper arm near vertical, where gravity's torque
@@ -115,11 +115,7 @@ class FirmwareDaemon:
             return False
 
     def wait_until(self, cond, what: str, limit_s: float) -> None:
-        deadline = time.monotonic() + limit_s          # a generous bound on a loaded machine, not a timing test
-        while not cond():
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out waiting for {what}; log: {self.log()[-3000:]}")
-            time.sleep(0.1)
+        wait_until(cond, what, limit_s, self.log, poll_s=0.1, log_chars=3000)
 
     def log(self) -> str:
         return self.log_path.read_text(errors="replace")
