@@ -293,7 +293,8 @@ class Activity:
         if self.phase == PHASE_APPROACH:
             ref = reference_at(self.profile, now - self.t_profile)
             assert self._settle is not None
-            verdict = self._settle.update(now, self._measured.q - traj.start_q, self._measured.qd)
+            verdict = self._settle.update(now, self._measured.q - traj.start_q, self._measured.qd,
+                                          self._measured.qd_resolution)
             if verdict.state is Settle.SETTLED:
                 self.phase = PHASE_TRAJECTORY
                 self.t_traj0 = now

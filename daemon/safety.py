@@ -222,7 +222,7 @@ class SafetyConfig:
     start_position_tolerance_rad: float = spec(0.0008, gt=0.0, le=0.2,
                                                doc="settled start: every joint this close to the trajectory's start ...")
     start_velocity_tolerance_rad_s: float = spec(0.05, gt=0.0, le=1.0,
-                                                 doc="... and no faster than this (above the noise of differenced counts) ...")
+                                                 doc="... and no faster than this plus one encoder count per sample interval ...")
     start_settled_s: float = spec(0.1, ge=0.0, le=10.0, doc="... without a break for this long before tracking begins")
     start_settle_timeout_s: float = spec(10.0, gt=0.0, le=120.0,
                                          doc="after the approach's planned end, the time the arm has to settle; "

@@ -2,6 +2,11 @@
 
 A run's tracking begins only once the arm rests at the trajectory's start: every joint's position
 error |q - q_start| and velocity |q'| inside their tolerances, continuously for ``settled_s``.
+The velocity tolerance is judged above the noise of differenced counts: a joint at rest whose
+angle flickers by one encoder count shows |q'| = one count over the sample interval, which at
+1 kHz (0.154 rad/s on joints 2 and 3 of the Scorbot) is three times the shipped 0.05 rad/s, so a
+rule without that allowance never lets a 1 kHz run start.  The allowance is the velocity of one
+count (``qd_resolution_rad_s``, 0 where the device measures velocity itself).
 If that has not happened ``timeout_s`` after the approach's planned end, the run is refused with
 the reason (the joint and the error that was still outside), not started from a sagging pose.
 Pure logic on the loop's time: daemon/activity.py feeds it one sample per cycle.
@@ -49,11 +54,14 @@ class SettleRule:
         self._inside_since: float | None = None
         self._outside = "no sample yet"
 
-    def update(self, now_s: float, e_rad: Sequence[float], qd_rad_s: Sequence[float]) -> SettleVerdict:
-        """Judge the sample at ``now_s`` (position errors ``e_rad``, velocities ``qd_rad_s``)."""
+    def update(self, now_s: float, e_rad: Sequence[float], qd_rad_s: Sequence[float],
+               qd_resolution_rad_s: Sequence[float] = (0.0, 0.0, 0.0)) -> SettleVerdict:
+        """Judge the sample at ``now_s`` (position errors ``e_rad``, velocities ``qd_rad_s``;
+        ``qd_resolution_rad_s``: per joint, the velocity one encoder count makes over the last
+        sample interval, added to the velocity tolerance)."""
         if now_s < self.t0_s:
             return SettleVerdict(Settle.WAITING)
-        outside = self._first_outside(e_rad, qd_rad_s)
+        outside = self._first_outside(e_rad, qd_rad_s, qd_resolution_rad_s)
         if outside:
             self._inside_since = None
             self._outside = outside
@@ -67,11 +75,14 @@ class SettleRule:
                                  f"(last outside: {self._outside})")
         return SettleVerdict(Settle.WAITING)
 
-    def _first_outside(self, e_rad: Sequence[float], qd_rad_s: Sequence[float]) -> str:
+    def _first_outside(self, e_rad: Sequence[float], qd_rad_s: Sequence[float],
+                       qd_resolution_rad_s: Sequence[float]) -> str:
         for j in range(3):
             e, v = abs(float(e_rad[j])), abs(float(qd_rad_s[j]))
             if not e <= self.position_tolerance_rad:          # (a NaN is outside too)
                 return f"joint {j + 1} |e| = {e:.5f} rad > {self.position_tolerance_rad:g} rad"
-            if not v <= self.velocity_tolerance_rad_s:
-                return f"joint {j + 1} |q'| = {v:.4f} rad/s > {self.velocity_tolerance_rad_s:g} rad/s"
+            count = float(qd_resolution_rad_s[j])
+            if not v <= self.velocity_tolerance_rad_s + count:
+                noise = f" + {count:.4f} rad/s (one encoder count)" if count else ""
+                return f"joint {j + 1} |q'| = {v:.4f} rad/s > {self.velocity_tolerance_rad_s:g} rad/s{noise}"
         return ""

@@ -14,8 +14,10 @@ from controller.factory import ControllersConfig, make_controller
 from controller.handover import HandOverOffset
 from controller.hold import HoldConfig, HoldController, IntegralConfig, hold_law
 from controller.plants import PlantOptions
+from daemon.loop import LoopConfig
 from daemon.safety import SafetyConfig, State
 from daemon.settle import Settle, SettleRule
+from daemon.telemetry import PHASE_TRAJECTORY
 
 H = 0.01
 Q_S = np.array([0.0, 0.4, -0.9])
@@ -194,6 +196,33 @@ def test_a_start_that_never_settles_is_refused_with_the_reason(e, qd, words):
     assert all(v.state is Settle.WAITING for v in verdicts[:100])
     assert verdicts[-1].state is Settle.TIMED_OUT
     assert words in verdicts[-1].reason and "within 1 s" in verdicts[-1].reason
+
+
+def test_one_encoder_count_of_velocity_noise_is_allowed_above_the_tolerance():
+    """At 1 kHz a joint at rest that flickers by one count shows |q'| = 0.154 rad/s (joint 3):
+    inside with that count's allowance, outside with two counts, and the reason names the count."""
+    count = (0.123, 0.1538, 0.1538)
+    r = rule(settled_s=0.0)
+    assert r.update(10.0, (0, 0, 0), (0, 0, 0.1538)).state is Settle.WAITING            # no allowance given
+    assert r.update(10.001, (0, 0, 0), (0, 0, 0.1538), count).state is Settle.SETTLED
+    r = rule(timeout_s=0.002)
+    verdicts = [r.update(10.0 + 0.001 * k, (0, 0, 0), (0, 0, 2 * 0.1538), count) for k in range(4)]
+    assert verdicts[-1].state is Settle.TIMED_OUT
+    assert "joint 3 |q'| = 0.3076 rad/s > 0.01 rad/s + 0.1538 rad/s (one encoder count)" in verdicts[-1].reason
+
+
+def test_a_1_khz_run_on_differenced_counts_settles_and_tracks():
+    """The loop at 1 kHz with velocity from counts (as on every real device): the approach ends
+    in tracking, not in "not_settled" (the shipped 0.05 rad/s is a third of one count's noise)."""
+    rig = DaemonRig(loop=LoopConfig(period_s=0.001, gc_freeze=False), report_velocity=False)
+    try:
+        assert rig.request("start").ok
+        assert rig.request("run", trajectory=short_move(rig, (0.05, 0.04, -0.04)), controller="dhp").ok
+        rig.run_until(lambda: rig.loop.phase == PHASE_TRAJECTORY or rig.loop.status().run is None, 12_000)
+        assert rig.loop.status().run is not None, rig.loop.status().last_result.end_reason
+        assert rig.loop.phase == PHASE_TRAJECTORY and rig.state is State.RUNNING
+    finally:
+        rig.close()
 
 
 def test_the_loop_refuses_a_run_whose_start_does_not_settle():
