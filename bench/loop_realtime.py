@@ -7,9 +7,10 @@ Python sleep loop measured in the same run.  Prints one JSON object.
 
 "The control loop" is the real one: a scorbotd on the loopback deployment whose loop process
 runs the article's paper.yaml with the chosen controller at the chosen period.  The figures cover
-``--seconds`` of cycles from the moment the run is RUNNING (the status's loop statistics over
-exactly that window): deadline misses (and their rate), wake-up lateness and execution time
-p50 / p99 / max.  (An earlier version drove a ``ControlLoop`` inside the bench's own process; its
+``--seconds`` of cycles from the moment the run tracks its trajectory, once the approach and the
+settled start are over (the status's loop statistics over exactly that window): deadline misses
+(and their rate), wake-up lateness and execution time p50 / p99 / max.  (Until a3b034a a 1 kHz
+run never settled, and this bench measured the hold law's approach, not the controller.)  (An earlier version drove a ``ControlLoop`` inside the bench's own process; its
 telemetry writer thread shared the interpreter with the loop, so it measured the very GIL
 contention that the loop process removed, and a SCHED_FIFO loop thread waited for the GIL of a
 normal-priority thread.)
@@ -57,6 +58,7 @@ from daemon.loop import LoopConfig  # noqa: E402
 from daemon.realtime import apply_realtime, timer_slack_ns  # noqa: E402
 from operator_load import FIFO_PRIORITY, fifo_granted, merged_windows, timing_daemon_args  # noqa: E402  (shared)
 from operator_load import status as _status  # noqa: E402
+from operator_load import wait_tracking  # noqa: E402
 
 
 def _rate(misses: int, cycles: int) -> float:
@@ -81,12 +83,14 @@ def bare_sleep_loop(period_s: float, seconds: float, spin_s: float = 0.0) -> dic
 
 
 def bare_in_child(period_s: float, seconds: float, spin_s: float, priority: int | None,
-                  slack_ns: int | None) -> dict[str, Any]:
+                  slack_ns: int | None, cpus: list[int] | None = None) -> dict[str, Any]:
     """:func:`bare_sleep_loop` in a fresh process with the loop process's settings."""
     args = [sys.executable, __file__, "--bare", "--period-ms", repr(period_s * 1e3), "--seconds", repr(seconds),
             "--spin-us", repr(spin_s * 1e6), "--timer-slack-ns", str(slack_ns if slack_ns is not None else 0)]
     if priority is not None:
         args += ["--priority", str(priority)]
+    if cpus:
+        args += ["--cpu-affinity", *map(str, cpus)]
     proc = subprocess.run(args, capture_output=True, text=True, timeout=seconds * 3 + 60)
     if proc.returncode != 0:
         raise RuntimeError(f"the bare loop failed: {proc.stderr[-2000:]}")
@@ -94,13 +98,14 @@ def bare_in_child(period_s: float, seconds: float, spin_s: float, priority: int 
 
 
 def daemon_loop(period_s: float, seconds: float, controller: str, spin_s: float, priority: int | None,
-                slack_ns: int | None, work: Path) -> dict[str, Any]:
+                slack_ns: int | None, work: Path, cpus: list[int] | None = None) -> dict[str, Any]:
     """A scorbotd running paper.yaml: the loop process's figures over ``seconds`` of RUNNING."""
     work.mkdir(parents=True, exist_ok=True)
     window = max(16, int(round(seconds / period_s)))
     args = timing_daemon_args(period_s, window, priority is not None,
                               {"loop.spin_wait_s": repr(spin_s),
-                               "loop.timer_slack_ns": "null" if slack_ns is None else str(slack_ns)})
+                               "loop.timer_slack_ns": "null" if slack_ns is None else str(slack_ns),
+                               **({"loop.cpu_affinity": json.dumps(cpus)} if cpus else {})})
     proc, sock = start_daemon(work, work / "scorbotd.log", *args)
     try:
         with Client(sock, timeout_s=30.0) as c:
@@ -108,10 +113,7 @@ def daemon_loop(period_s: float, seconds: float, controller: str, spin_s: float,
             reply = c.request("run", {"trajectory": read_yaml(shipped("trajectories/paper.yaml")),
                                       "controller": controller})
             assert reply.ok, reply.message
-        while (s0 := _status(sock))["state"] != "RUNNING":
-            if s0["state"] in ("FAULT", "ESTOP", "DISABLED"):
-                raise RuntimeError(f"the run did not start: {s0['state']} {s0.get('faults')}")
-            time.sleep(0.05)
+        s0 = wait_tracking(sock)     # the window covers DHP tracking, not the hold law's approach
         while (s1 := _status(sock))["cycle"] < s0["cycle"] + window:
             time.sleep(min(0.5, seconds / 10))
     finally:
@@ -136,20 +138,20 @@ def _merged(windows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def scheduler_runs(period: float, seconds: float, controller: str, spin: float, priority: int | None,
-                   slack_ns: int | None, work: Path, repeats: int) -> dict[str, Any]:
+                   slack_ns: int | None, work: Path, repeats: int, cpus: list[int] | None = None) -> dict[str, Any]:
     """The bare loop and the daemon's loop, sleeping and then sleeping-then-spinning, under one
     scheduler (``priority`` None: the default policy).  Each pair alternates ``repeats`` times
     (bare, daemon, bare, daemon, ...; ``seconds`` split between them), so that a drift of the
     host's speed over the minutes reaches both alike."""
     out: dict[str, Any] = {"scheduler": "default" if priority is None else f"SCHED_FIFO {priority}",
-                           "timer_slack_ns": slack_ns, "repeats": repeats}
+                           "timer_slack_ns": slack_ns, "repeats": repeats, "cpu_affinity": cpus}
     each = seconds / repeats
     waits = [("", 0.0)] + ([("_sleep_then_spin", spin)] if spin > 0 else [])
     for suffix, spin_s in waits:
         bare, ctrl = [], []
         for r in range(repeats):
-            bare.append(bare_in_child(period, each, spin_s, priority, slack_ns))
-            ctrl.append(daemon_loop(period, each, controller, spin_s, priority, slack_ns, work / f"w{suffix}{r}"))
+            bare.append(bare_in_child(period, each, spin_s, priority, slack_ns, cpus))
+            ctrl.append(daemon_loop(period, each, controller, spin_s, priority, slack_ns, work / f"w{suffix}{r}", cpus))
         b, c = _merged(bare), _merged(ctrl)
         out["bare_sleep_then_spin_loop" if suffix else "bare_sleep_loop"] = b
         out[f"control_loop{suffix}"] = c
@@ -162,7 +164,7 @@ def scheduler_runs(period: float, seconds: float, controller: str, spin: float, 
 
 
 def _bare_main(a: argparse.Namespace) -> None:
-    warnings = apply_realtime(a.priority, lock_memory=a.priority is not None,
+    warnings = apply_realtime(a.priority, a.cpu_affinity, lock_memory=a.priority is not None,
                               timer_slack_ns=a.timer_slack_ns or None)
     if warnings:
         raise SystemExit("; ".join(warnings))
@@ -184,6 +186,8 @@ def main() -> None:
                     help="the loop's timer slack (loop.timer_slack_ns; 0: the kernel's, 50000)")
     ap.add_argument("--repeats", type=int, default=3,
                     help="alternations of the bare and the control loop per wait (--seconds split over them)")
+    ap.add_argument("--cpu-affinity", type=int, nargs="+", default=None, metavar="CPU",
+                    help="the CPUs of the loop process and of the bare loop (loop.cpu_affinity; default: all)")
     ap.add_argument("--bare", action="store_true", help=argparse.SUPPRESS)      # the child of bare_in_child
     ap.add_argument("--priority", type=int, default=None, help=argparse.SUPPRESS)
     a = ap.parse_args()
@@ -205,7 +209,7 @@ def main() -> None:
         for priority in priorities:
             key = "default" if priority is None else "fifo"
             out[key] = scheduler_runs(period, a.seconds, a.controller, spin, priority, slack, Path(tmp) / key,
-                                      max(1, a.repeats))
+                                      max(1, a.repeats), a.cpu_affinity)
     first = out["fifo" if "fifo" in out else "default"]
     out.update({k: v for k, v in first.items() if k != "timer_slack_ns"})
     out["load_average_after"] = os.getloadavg()

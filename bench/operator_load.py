@@ -161,6 +161,27 @@ def start_load(name: str, sock: Path, big: dict[str, Any]) -> Load:
     return load
 
 
+def wait_tracking(sock: Path, timeout_s: float = 120.0) -> dict[str, Any]:
+    """Wait until the daemon's run tracks its trajectory (status ``run.progress`` > 0: the
+    approach to the start and the settled start are over); returns that status.
+
+    Raises:
+        RuntimeError: the run ended or faulted first (its end reason in the message), or it was
+            still approaching after ``timeout_s``.
+    """
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        s = status(sock)
+        run = s.get("run")
+        if s["state"] == "RUNNING" and run and run.get("progress", 0.0) > 0.0:
+            return s
+        if s["state"] in ("FAULT", "ESTOP") or (s["state"] != "RUNNING" and s.get("last_result")):
+            raise RuntimeError(f"the run did not track: {s['state']}, faults {s.get('faults')}, "
+                               f"result {(s.get('last_result') or {}).get('end_reason')}")
+        time.sleep(0.05)
+    raise RuntimeError(f"the run was still approaching its start after {timeout_s:g} s")
+
+
 def status(sock: Path) -> dict[str, Any]:
     """The status, asking again while a load holds every slot (the reserved one included)."""
     while True:
@@ -237,11 +258,10 @@ def measure_rate(period_s: float, window_s: float, tries: int, work: Path, fifo:
             reply = c.request("run", {"trajectory": hold((len(LOADS) * rounds + 1) * window_s * 3 + 60),
                                               "controller": "dhp"})
             assert reply.ok, reply.message
-        while status(sock)["state"] != "RUNNING":
-            time.sleep(0.05)
-        # One window of warm-up: the run's first cycles (the settled start's first samples, the
-        # first chunk files) are not the quiet baseline the loads are compared with.
-        warm = status(sock)["cycle"] + window_cycles
+        # The loads are measured while DHP tracks (not during the hold law's approach), after one
+        # window of warm-up: the first tracking cycles (the first chunk files) are not the
+        # quiet baseline the loads are compared with.
+        warm = wait_tracking(sock)["cycle"] + window_cycles
         while status(sock)["cycle"] < warm:
             time.sleep(window_s / 20)
         rounds_seen: dict[str, list[dict[str, Any]]] = {name: [] for name in LOADS}
