@@ -9,7 +9,8 @@ Python sleep loop measured in the same run.  Prints one JSON object.
 runs the article's paper.yaml with the chosen controller at the chosen period.  The figures cover
 ``--seconds`` of cycles from the moment the run tracks its trajectory, once the approach and the
 settled start are over (the status's loop statistics over exactly that window): deadline misses
-(and their rate), wake-up lateness and execution time p50 / p99 / max.  (Until a3b034a a 1 kHz
+(and their rate), wake-up lateness, execution time (wake-up to the write) and busy time (wake-up
+to the next wait: a deadline is missed when lateness + busy > period) p50 / p99 / max.  (Until a3b034a a 1 kHz
 run never settled, and this bench measured the hold law's approach, not the controller.)  (An earlier version drove a ``ControlLoop`` inside the bench's own process; its
 telemetry writer thread shared the interpreter with the loop, so it measured the very GIL
 contention that the loop process removed, and a SCHED_FIFO loop thread waited for the GIL of a
@@ -123,7 +124,8 @@ def daemon_loop(period_s: float, seconds: float, controller: str, spin_s: float,
     cycles, misses = s1["cycle"] - s0["cycle"], loop["missed_deadlines"] - s0["loop"]["missed_deadlines"]
     return {"cycles": cycles, "missed_deadlines": misses, "miss_rate": _rate(misses, cycles),
             **{f"{k[:-2]}_us": loop[k] * 1e6 for k in ("lateness_p50_s", "lateness_p99_s", "lateness_max_s",
-                                                       "exec_p50_s", "exec_p99_s", "exec_max_s")},
+                                                       "exec_p50_s", "exec_p99_s", "exec_max_s",
+                                                       "busy_p50_s", "busy_p99_s", "busy_max_s")},
             "state_at_end": s1["state"], "faults": [f.get("cause") for f in s1.get("faults") or []]}
 
 

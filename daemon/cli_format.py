@@ -62,7 +62,8 @@ def format_status(status: Mapping[str, Any]) -> str:
     if loop:
         lines.append(f"loop       lateness p50 {1e3 * loop.get('lateness_p50_s', 0.0):.3f} ms, "
                      f"p99 {1e3 * loop.get('lateness_p99_s', 0.0):.3f} ms, "
-                     f"exec p99 {1e3 * loop.get('exec_p99_s', 0.0):.3f} ms, missed {loop.get('missed_deadlines', 0)}")
+                     f"exec p99 {1e3 * loop.get('exec_p99_s', 0.0):.3f} ms, "
+                     f"busy p99 {1e3 * loop.get('busy_p99_s', 0.0):.3f} ms, missed {loop.get('missed_deadlines', 0)}")
     return "\n".join(lines)
 
 

@@ -1,4 +1,4 @@
-"""Timing of the loop's cycles: lateness and execution time, and the overrun count."""
+"""Timing of the loop's cycles: lateness, execution and busy time, and the overrun count."""
 from __future__ import annotations
 
 import math
@@ -13,6 +13,8 @@ class CycleTiming:
 
     Attributes:
         lateness, exec: the rings (``n`` entries written so far, oldest overwritten first).
+        busy: the ring of whole cycles, wake-up to the next wait (``n_busy`` entries: a cycle's
+            busy time is known only when the next one begins).
         missed: deadlines missed in total; overruns: cycles longer than the period in total.
         consecutive_bad: cycles in a row that missed their deadline or overran (the loop's
             overrun fault looks at it, and clears it when it latches).
@@ -24,6 +26,8 @@ class CycleTiming:
         self.lateness = self._rings[0]
         self.exec = self._rings[1]
         self.n = 0
+        self.busy = np.zeros(n)
+        self.n_busy = 0
         self.missed = 0
         self.overruns = 0
         self.consecutive_bad = 0
@@ -40,6 +44,11 @@ class CycleTiming:
         self.overruns += over
         self.consecutive_bad = self.consecutive_bad + 1 if (missed or over) else 0
 
+    def add_busy(self, busy_s: float) -> None:
+        """The previous cycle's busy time [s]: from its wake-up to this cycle's wait."""
+        self.busy[self.n_busy % len(self.busy)] = busy_s
+        self.n_busy += 1
+
     def refresh(self) -> LoopStats:
         """Percentiles and maxima over the rings (kept in ``stats``): the values of
         ``np.percentile(rings, [50, 99], axis=1)`` ("linear" method) and ``rings.max(axis=1)``,
@@ -51,7 +60,14 @@ class CycleTiming:
                                                    s[:, m - 1].tolist())
             if math.isnan(lmax) or math.isnan(emax):    # never from the clocks; numpy's NaN rules then
                 (l50, e50), (l99, e99) = np.percentile(self._rings[:, :m], [50, 99], axis=1).tolist()
-            self.stats = LoopStats(l50, l99, lmax, e50, e99, emax, self.missed, self.overruns)
+            b50 = b99 = bmax = 0.0
+            mb = min(self.n_busy, len(self.busy))
+            if mb:
+                sb = np.sort(self.busy[:mb])[None, :]
+                (b50,), (b99,), bmax = _percentile(sb, mb, 0.5), _percentile(sb, mb, 99 / 100), float(sb[0, mb - 1])
+                if math.isnan(bmax):
+                    b50, b99 = np.percentile(self.busy[:mb], [50, 99]).tolist()
+            self.stats = LoopStats(l50, l99, lmax, e50, e99, emax, self.missed, self.overruns, b50, b99, bmax)
         return self.stats
 
 

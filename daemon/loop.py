@@ -141,6 +141,7 @@ class ControlLoop:
         self._cycle_inputs = cycle_inputs
         self._requests = RequestQueue(self._writer)
         self._timing = CycleTiming(loop.stats_window_cycles)
+        self._t_last_start: float | None = None   # perf_counter at the last wake-up (the busy time)
         self._shutdown = threading.Event()
         self._finished = False
         self._failed_shutdown_cycles = 0
@@ -356,8 +357,12 @@ class ControlLoop:
             raise RuntimeError("ControlLoop.open() must be called before run_cycle()")
         if self._finished:
             return
+        if self._t_last_start is not None:
+            # The previous cycle's whole cost, its work after the write and the loop process's
+            # (``run(until=...)``) included: lateness + this is what decides a missed deadline.
+            self._timing.add_busy(time.perf_counter() - self._t_last_start)
         tick = self.clock.wait_next()
-        t_start = time.perf_counter()
+        t_start = self._t_last_start = time.perf_counter()
         now = self.clock.now()
         self._cycle += 1
         replies: Replies = []

@@ -94,7 +94,13 @@ class FaultRecord:
 @dataclass(frozen=True)
 class LoopStats:
     """Timing of recent cycles [s]: wake-up lateness and execution time (p50, p99, max over the
-    ring of recent values), deadlines missed in total, and overrun cycles (execution > period)."""
+    ring of recent values), deadlines missed in total, overrun cycles (execution > period), and
+    the busy time.
+
+    Execution is from the wake-up to the command written (the latency that matters to the arm);
+    busy is from the wake-up to the next wait, so it adds what a cycle does after the write (the
+    status, the telemetry record, the loop process's requests and replies).  A deadline is missed
+    when lateness + busy exceeds the period."""
 
     lateness_p50_s: float = 0.0
     lateness_p99_s: float = 0.0
@@ -104,6 +110,9 @@ class LoopStats:
     exec_max_s: float = 0.0
     missed_deadlines: int = 0
     overruns: int = 0
+    busy_p50_s: float = 0.0
+    busy_p99_s: float = 0.0
+    busy_max_s: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)

@@ -46,3 +46,22 @@ def test_the_statistics_match_numpy_for_every_fill_of_the_default_ring():
         m = min(n, 1024)
         (l50, e50), (l99, e99) = np.percentile(np.array([t.lateness[:m], t.exec[:m]]), [50, 99], axis=1).tolist()
         assert (s.lateness_p50_s, s.lateness_p99_s, s.exec_p50_s, s.exec_p99_s) == (l50, l99, e50, e99), n
+
+
+@given(st.integers(16, 64), st.lists(times, min_size=0, max_size=200))
+@settings(max_examples=200, deadline=None)
+def test_the_busy_statistics_are_numpys_over_their_own_ring(ring, busy):
+    """Busy times come one cycle late (add_busy): their ring fills on its own, and the
+    statistics are np.percentile's and the maximum over what it holds (0 while empty)."""
+    t = CycleTiming(ring)
+    t.add(1e-4, 2e-4, 0, 0.01)
+    for b in busy:
+        t.add_busy(b)
+    s = t.refresh()
+    m = min(len(busy), ring)
+    if not m:
+        assert (s.busy_p50_s, s.busy_p99_s, s.busy_max_s) == (0.0, 0.0, 0.0)
+        return
+    b50, b99 = np.percentile(t.busy[:m], [50, 99]).tolist()
+    assert (s.busy_p50_s, s.busy_p99_s, s.busy_max_s) == (b50, b99, float(t.busy[:m].max()))
+    assert sorted(t.busy[:m].tolist()) == sorted(busy[-m:])     # the ring keeps the newest

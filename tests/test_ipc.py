@@ -26,7 +26,7 @@ def published(i: int, *, faults: int = 0, run: bool = True) -> Published:
     v = (float(i), float(i) + 0.5, float(i) + 0.25)
     fault_list = tuple(FaultRecord(float(i), i, "following_error", 1, f"cause {i}", 2) for _ in range(faults))
     return Published(State(i % 7), i, float(i) * 0.01, (bool(i & 1), bool(i & 2), bool(i & 4)), fault_list, v, v, v,
-                     v, v, LoopStats(*(float(i),) * 6, i, i),
+                     v, v, LoopStats(*(float(i),) * 6, i, i, float(i) + 0.125, float(i) + 0.375, float(i) + 0.625),
                      ("paper", "dhp", (i % 100) / 100.0, f"/runs/{i}") if run else None,
                      RunResult("paper", "dhp", "finished", {"e_max": [float(i)] * 3}, i, f"/runs/{i}"),
                      (f"why {i}", "", ""), {"joints": [{"joint": 1, "sign": -1}], "cycle": i} if i % 2 else None)
@@ -38,6 +38,7 @@ def consistent(snap) -> int:
     v = (float(i), float(i) + 0.5, float(i) + 0.25)
     assert snap.q == snap.qd == snap.e == snap.s == snap.u == v
     assert snap.state == State(i % 7).name and snap.loop.missed_deadlines == i
+    assert (snap.loop.busy_p50_s, snap.loop.busy_p99_s, snap.loop.busy_max_s) == (i + 0.125, i + 0.375, i + 0.625)
     assert snap.run.run_dir == f"/runs/{i}" and snap.last_result.samples == i
     assert all(f.cycle == i for f in snap.faults)
     return i
@@ -52,6 +53,7 @@ def test_a_snapshot_reads_back_as_written(i: int, faults: int, run: bool) -> Non
     assert snap is not None and snap.cycle == i and snap.driver == "loopback"
     assert len(snap.faults) == faults and (snap.run is not None) == run
     assert snap.q == (float(i), float(i) + 0.5, float(i) + 0.25)
+    assert snap.loop == LoopStats(*(float(i),) * 6, i, i, float(i) + 0.125, float(i) + 0.375, float(i) + 0.625)
     assert snap.last_result.indices == {"e_max": [float(i)] * 3}
     assert snap.unhomed_why == ((f"why {i}",) if not snap.homed[0] else ())
     assert snap.commission == ({"joints": [{"joint": 1, "sign": -1}], "cycle": i} if i % 2 else None)

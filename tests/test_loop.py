@@ -312,3 +312,28 @@ def test_the_stop_signal_handler_only_sets_flags_and_the_stop_is_announced_once_
     finally:
         signal_module.signal(signal_module.SIGTERM, before[0])
         signal_module.signal(signal_module.SIGINT, before[1])
+
+
+def test_the_busy_time_covers_the_work_after_the_write():
+    """``loop.busy_*`` runs from a cycle's wake-up to the next wait, so it includes what runs
+    after the write (here a 2 ms ``until`` standing in for the loop process's IPC), which the
+    execution time (wake-up to write) does not: that sum is what decides a missed deadline."""
+    rig = DaemonRig(loop=LoopConfig(gc_freeze=False, stats_window_cycles=64))
+    calls = 0
+
+    def after_cycle() -> bool:
+        nonlocal calls
+        calls += 1
+        t_end = time.perf_counter() + 0.002
+        while time.perf_counter() < t_end:
+            pass
+        return calls >= 130
+
+    try:
+        rig.loop.run(until=after_cycle)
+        stats = rig.loop.status().loop
+        # By construction every busy time is its cycle's execution + 2 ms or more.
+        assert stats.busy_p50_s >= 0.002 and stats.busy_p50_s > stats.exec_p50_s
+        assert stats.busy_max_s >= stats.busy_p99_s >= stats.busy_p50_s
+    finally:
+        rig.close()

@@ -35,9 +35,9 @@ from daemon.safety import State
 #: Bytes of the mapping: the header and the payload (the slow part is cut to fit, faults first).
 SIZE = 1 << 16
 _HEAD = struct.Struct("<QII")
-#: cycle, time_s, state, homed x3, q, qd, e, s, u (15), loop stats (6 floats, 2 counts), progress,
-#: telemetry records lost, slow part's length.
-_NUMBERS = struct.Struct("<qdb3?15d6d2qdqI")
+#: cycle, time_s, state, homed x3, q, qd, e, s, u (15), loop stats (6 floats, 2 counts, 3 floats),
+#: progress, telemetry records lost, slow part's length.
+_NUMBERS = struct.Struct("<qdb3?15d6d2q3ddqI")
 _MAX_SLOW = SIZE - _HEAD.size - _NUMBERS.size
 #: A reader's tries before it returns the last snapshot it accepted.
 READ_TRIES = 1000
@@ -73,7 +73,8 @@ class StatusWriter:
         loop = pub.loop
         numbers = (pub.cycle, pub.time_s, int(pub.state), *pub.homed, *pub.q, *pub.qd, *pub.e, *pub.s, *pub.u,
                    loop.lateness_p50_s, loop.lateness_p99_s, loop.lateness_max_s, loop.exec_p50_s, loop.exec_p99_s,
-                   loop.exec_max_s, loop.missed_deadlines, loop.overruns, 0.0 if run is None else run[2],
+                   loop.exec_max_s, loop.missed_deadlines, loop.overruns, loop.busy_p50_s, loop.busy_p99_s,
+                   loop.busy_max_s, 0.0 if run is None else run[2],
                    self.records_lost, len(self._slow))
         view, seq, word = self._view, self._seq, self._seq_word
         word[0] = seq + 1
@@ -160,12 +161,12 @@ class StatusReader:
         faults, run, result, unhomed_why, driver, commission = self._slow
         homed = (n[3], n[4], n[5])
         v = n[6:21]
-        self.records_lost = n[30]
+        self.records_lost = n[33]
         return StatusSnapshot(
             state=State(n[2]).name, cycle=n[0], time_s=n[1], homed=homed,
             faults=tuple(FaultRecord(*f) for f in faults),
-            q=v[0:3], qd=v[3:6], e=v[6:9], s=v[9:12], u=v[12:15], loop=LoopStats(*n[21:29]),
-            run=None if run is None else _run_info(run, n[29]),
+            q=v[0:3], qd=v[3:6], e=v[6:9], s=v[9:12], u=v[12:15], loop=LoopStats(*n[21:32]),
+            run=None if run is None else _run_info(run, n[32]),
             last_result=None if result is None else RunResult(*result), driver=driver,
             unhomed_why=tuple(_unhomed(unhomed_why, homed)), commission=commission)
 
