@@ -219,7 +219,8 @@ def timing_daemon_args(period_s: float, stats_window_cycles: int, fifo: bool,
                        more: dict[str, str] | None = None) -> list[str]:
     """scorbotd's ``--set`` arguments for a timing bench (this one and bench/loop_realtime.py):
     loopback with absolute encoders (no homing), the period, loop statistics over exactly
-    ``stats_window_cycles``, no overrun fault, SCHED_FIFO with locked memory when ``fifo``, and
+    ``stats_window_cycles``, no overrun fault, a 100 Hz velocity filter at periods under 10 ms,
+    SCHED_FIFO with locked memory when ``fifo``, and
     ``more`` (dotted key -> value)."""
     sets = {"driver.override.sim.absolute_encoders": "true", "loop.period_s": repr(period_s),
             "loop.stats_window_cycles": str(stats_window_cycles), "loop.overrun_fault_count": "100000",
@@ -227,6 +228,10 @@ def timing_daemon_args(period_s: float, stats_window_cycles: int, fifo: bool,
             # plant move further in one cycle than the encoder-jump check allows at 1 kHz (it
             # would fault the run).
             "safety.encoder_jump_floor_rad": "0.1"}
+    if period_s < 0.01:
+        # What docs/operations.md tells a 1 kHz deployment: differenced counts are too noisy for
+        # the hold law and the settled start without it (the daemon warns velocity_count_noise).
+        sets["loop.velocity_filter_hz"] = "100"
     if fifo:
         sets.update({"loop.realtime_priority": str(FIFO_PRIORITY), "loop.lock_memory": "true"})
     sets.update(more or {})

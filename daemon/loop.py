@@ -47,6 +47,7 @@ from daemon.request_queue import PendingRequest, Replies, RequestQueue, resolve
 from daemon.safety import FAULTS, LATCHED, POWERED, Event, SafetyConfig, SafetyMachine, State
 from daemon.sessions import ZERO3, Sessions
 from daemon.telemetry import PHASE_HOLD, Session, TelemetryWriter
+from daemon.velocity import count_noise_warning
 from drivers.base import SAFE_COMMAND, Command, Driver, Feedback, Vec3, floats3
 
 #: At shutdown, how long the loop waits for the telemetry writer [s], and how long close() then
@@ -147,6 +148,12 @@ class ControlLoop:
         self._failed_shutdown_cycles = 0
         self._recorded_cycle = 0        # the last cycle whose telemetry record was written
         self.realtime_warnings: list[str] = []
+        #: Settings that work but will not work well (the service logs them at start).
+        self.setup_warnings: list[str] = []
+        if not driver.measures_velocity:
+            noisy = count_noise_warning(arm.encoders.counts_per_rad, self.h, loop.velocity_filter_hz,
+                                        safety.start_velocity_tolerance_rad_s)
+            self.setup_warnings += [noisy] if noisy else []
         self.writer_errors = self._writer.errors
         self._sessions = Sessions(self._writer, {"seed": loop.seed, "period_s": self.h, "driver": driver.name,
                                                  "model_param_scale": loop.model_param_scale,

@@ -64,3 +64,24 @@ class VelocityEstimator:
             self._qd = raw
         self._q_prev = qa
         return np.array(self._qd)
+
+
+def count_noise_warning(counts_per_rad: Sequence[float], period_s: float, filter_hz: float,
+                        tolerance_rad_s: float) -> str | None:
+    """A sentence for the log when differenced counts are too noisy for this period, else None.
+
+    One encoder count of flicker at rest reads as ``1 / (counts_per_rad * period_s)`` rad/s (at
+    1 kHz 0.154 rad/s on the Scorbot's joints 2 and 3, at 100 Hz 0.015).  Unfiltered, above the
+    settled start's velocity tolerance ``tolerance_rad_s``, the hold law hunts by several counts
+    after a move (measured at 1 kHz: the start settled 1-3 s after the approach instead of at its
+    end, and now and then not within the timeout), and every command carries K_D times that noise.
+    ``filter_hz`` > 0 (``loop.velocity_filter_hz``) is the remedy, so it silences the warning.
+    """
+    if filter_hz > 0.0:
+        return None
+    noise = max(1.0 / abs(c) for c in counts_per_rad) / period_s
+    if noise <= tolerance_rad_s:
+        return None
+    return (f"loop.velocity_filter_hz is 0 at a {period_s * 1e3:g} ms period: one encoder count reads as "
+            f"{noise:.3f} rad/s of velocity, above the settled start's {tolerance_rad_s:g} rad/s, and K_D times it "
+            f"goes into every command; set loop.velocity_filter_hz (100 at 1 kHz, docs/operations.md)")

@@ -9,6 +9,7 @@ import pytest
 from support.daemon_rig import DaemonRig, short_move
 
 from controller import plant_model
+from controller.arm import ArmConfig
 from controller.base import Reference
 from controller.factory import ControllersConfig, make_controller
 from controller.handover import HandOverOffset
@@ -301,3 +302,23 @@ def test_the_hand_over_in_the_loop_is_continuous(controller):
         assert np.abs(data["e"][k]).max() < 0.001         # the settled start
     finally:
         rig.close()
+
+
+def test_differenced_counts_at_1_khz_without_a_filter_are_named_at_start():
+    """The loop names the setting (the service logs it): 1 kHz on counts with no velocity filter;
+    not at the article's 100 Hz, not with a filter, not when the device measures velocity."""
+    from daemon.velocity import count_noise_warning
+
+    counts = ArmConfig().encoders.counts_per_rad
+    words = count_noise_warning(counts, 0.001, 0.0, 0.05)
+    assert words is not None and "loop.velocity_filter_hz is 0 at a 1 ms period" in words and "0.154 rad/s" in words
+    assert count_noise_warning(counts, 0.01, 0.0, 0.05) is None
+    assert count_noise_warning(counts, 0.001, 100.0, 0.05) is None
+    for period, filter_hz, measured, warned in ((0.001, 0.0, False, True), (0.001, 100.0, False, False),
+                                                (0.001, 0.0, True, False), (0.01, 0.0, False, False)):
+        rig = DaemonRig(loop=LoopConfig(period_s=period, velocity_filter_hz=filter_hz, gc_freeze=False),
+                        report_velocity=measured)
+        try:
+            assert bool(rig.loop.setup_warnings) is warned, (period, filter_hz, measured)
+        finally:
+            rig.close()
