@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from support.daemon_rig import DaemonRig, short_move
 
 from controller import plant_model
@@ -210,6 +212,15 @@ def test_one_encoder_count_of_velocity_noise_is_allowed_above_the_tolerance():
     verdicts = [r.update(10.0 + 0.001 * k, (0, 0, 0), (0, 0, 2 * 0.1538), count) for k in range(4)]
     assert verdicts[-1].state is Settle.TIMED_OUT
     assert "joint 3 |q'| = 0.3076 rad/s > 0.01 rad/s + 0.1538 rad/s (one encoder count)" in verdicts[-1].reason
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(0.0, 0.5), min_size=3, max_size=3), st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3))
+def test_the_velocity_bound_is_the_tolerance_plus_one_count_on_every_joint(count, qd):
+    """Settled (with settled_s = 0) exactly when every |q'| <= tolerance + that joint's count."""
+    r = rule(settled_s=0.0)
+    inside = all(abs(v) <= 0.01 + c for v, c in zip(qd, count))
+    assert (r.update(10.0, (0, 0, 0), qd, count).state is Settle.SETTLED) is inside
 
 
 def test_a_1_khz_run_on_differenced_counts_settles_and_tracks():
