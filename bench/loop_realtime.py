@@ -100,7 +100,7 @@ def bare_in_child(period_s: float, seconds: float, spin_s: float, priority: int 
 
 def daemon_loop(period_s: float, seconds: float, controller: str, spin_s: float, priority: int | None,
                 slack_ns: int | None, work: Path, cpus: list[int] | None = None) -> dict[str, Any]:
-    """A scorbotd running paper.yaml: the loop process's figures over ``seconds`` of RUNNING."""
+    """A scorbotd running paper.yaml: the loop process's figures over ``seconds`` of DHP tracking."""
     work.mkdir(parents=True, exist_ok=True)
     window = max(16, int(round(seconds / period_s)))
     args = timing_daemon_args(period_s, window, priority is not None,
@@ -114,7 +114,7 @@ def daemon_loop(period_s: float, seconds: float, controller: str, spin_s: float,
             reply = c.request("run", {"trajectory": read_yaml(shipped("trajectories/paper.yaml")),
                                       "controller": controller})
             assert reply.ok, reply.message
-        s0 = wait_tracking(sock)     # the window covers DHP tracking, not the hold law's approach
+        s0 = wait_tracking(sock, reply.data.get("run_dir"))   # the window: tracking, not the hold law's approach
         while (s1 := _status(sock))["cycle"] < s0["cycle"] + window:
             time.sleep(min(0.5, seconds / 10))
     finally:

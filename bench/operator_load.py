@@ -161,13 +161,15 @@ def start_load(name: str, sock: Path, big: dict[str, Any]) -> Load:
     return load
 
 
-def wait_tracking(sock: Path, timeout_s: float = 120.0) -> dict[str, Any]:
-    """Wait until the daemon's run tracks its trajectory (status ``run.progress`` > 0: the
-    approach to the start and the settled start are over); returns that status.
+def wait_tracking(sock: Path, run_dir: str | None, timeout_s: float = 120.0) -> dict[str, Any]:
+    """Wait until the run the daemon accepted (``run_dir``: its ``run`` reply's) tracks its
+    trajectory (status ``run.progress`` > 0: the approach and the settled start are over);
+    returns that status.
 
     Raises:
-        RuntimeError: the run ended or faulted first (its end reason in the message), or it was
-            still approaching after ``timeout_s``.
+        RuntimeError: the loop left its powered states, or that run ended first (its end reason in
+            the message; an earlier run's result does not count), or it was still approaching
+            after ``timeout_s``.
     """
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -175,9 +177,10 @@ def wait_tracking(sock: Path, timeout_s: float = 120.0) -> dict[str, Any]:
         run = s.get("run")
         if s["state"] == "RUNNING" and run and run.get("progress", 0.0) > 0.0:
             return s
-        if s["state"] in ("FAULT", "ESTOP") or (s["state"] != "RUNNING" and s.get("last_result")):
+        result = s.get("last_result") or {}
+        if s["state"] in ("FAULT", "ESTOP", "DISABLED") or (run is None and result.get("run_dir") == run_dir):
             raise RuntimeError(f"the run did not track: {s['state']}, faults {s.get('faults')}, "
-                               f"result {(s.get('last_result') or {}).get('end_reason')}")
+                               f"result {result.get('end_reason')}")
         time.sleep(0.05)
     raise RuntimeError(f"the run was still approaching its start after {timeout_s:g} s")
 
@@ -219,7 +222,7 @@ def timing_daemon_args(period_s: float, stats_window_cycles: int, fifo: bool,
                        more: dict[str, str] | None = None) -> list[str]:
     """scorbotd's ``--set`` arguments for a timing bench (this one and bench/loop_realtime.py):
     loopback with absolute encoders (no homing), the period, loop statistics over exactly
-    ``stats_window_cycles``, no overrun fault, a 100 Hz velocity filter at periods under 10 ms,
+    ``stats_window_cycles``, no overrun fault, a 50 Hz velocity filter at periods under 10 ms,
     SCHED_FIFO with locked memory when ``fifo``, and
     ``more`` (dotted key -> value)."""
     sets = {"driver.override.sim.absolute_encoders": "true", "loop.period_s": repr(period_s),
@@ -231,7 +234,7 @@ def timing_daemon_args(period_s: float, stats_window_cycles: int, fifo: bool,
     if period_s < 0.01:
         # What docs/operations.md tells a 1 kHz deployment: differenced counts are too noisy for
         # the hold law and the settled start without it (the daemon warns velocity_count_noise).
-        sets["loop.velocity_filter_hz"] = "100"
+        sets["loop.velocity_filter_hz"] = "50"
     if fifo:
         sets.update({"loop.realtime_priority": str(FIFO_PRIORITY), "loop.lock_memory": "true"})
     sets.update(more or {})
@@ -266,7 +269,7 @@ def measure_rate(period_s: float, window_s: float, tries: int, work: Path, fifo:
         # The loads are measured while DHP tracks (not during the hold law's approach), after one
         # window of warm-up: the first tracking cycles (the first chunk files) are not the
         # quiet baseline the loads are compared with.
-        warm = wait_tracking(sock)["cycle"] + window_cycles
+        warm = wait_tracking(sock, reply.data.get("run_dir"))["cycle"] + window_cycles
         while status(sock)["cycle"] < warm:
             time.sleep(window_s / 20)
         rounds_seen: dict[str, list[dict[str, Any]]] = {name: [] for name in LOADS}

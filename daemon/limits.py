@@ -5,8 +5,8 @@ In order, per joint (limits from ``ArmConfig.limits``):
 1. soft position limits: a homed joint beyond its soft limit gets no drive pushing it further out
    (the component of u pointing outward is removed); a breach by more than
    ``SafetyConfig.soft_limit_margin_rad`` *while moving outward* faster than
-   ``soft_limit_deadband_rad_s`` plus the velocity one encoder count makes over the sample
-   interval (``qd_resolution``) is reported (the loop makes it a category-1 fault).  Both keep
+   ``soft_limit_deadband_rad_s`` plus the velocity one encoder count makes in the estimate over
+   the sample interval (``qd_resolution``, the velocity filter's share of it when one is set) is reported (the loop makes it a category-1 fault).  Both keep
    the velocity noise of an arm at rest from counting as motion: a count flickering at a 5 ms
    sample interval (a real-clock cycle soon after a late one) reads 0.031 rad/s on the shoulder,
    above the 0.02 rad/s deadband alone, which faulted an arm resting on its end stop;
@@ -58,8 +58,8 @@ class LimitChain:
 
     def apply(self, u: Sequence[float], q: Sequence[float], qd: Sequence[float],
               homed: Sequence[bool], qd_resolution: Sequence[float] = (0.0, 0.0, 0.0)) -> LimitResult:
-        """``qd_resolution``: per joint, the velocity of one encoder count over the last sample
-        interval [rad/s] (0 for a measured velocity), added to the deadband of the breach check."""
+        """``qd_resolution``: per joint, the velocity one encoder count makes in ``qd`` over the last
+        sample interval [rad/s] (0 for a measured velocity), added to the deadband of the breach check."""
         deadband = self.safety.soft_limit_deadband_rad_s
         q, qd = floats3(q), floats3(qd)
         q_max, q_min, q_max_b, q_min_b = self._q_max, self._q_min, self._q_max_breach, self._q_min_breach

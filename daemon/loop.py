@@ -148,12 +148,13 @@ class ControlLoop:
         self._failed_shutdown_cycles = 0
         self._recorded_cycle = 0        # the last cycle whose telemetry record was written
         self.realtime_warnings: list[str] = []
-        #: Settings that work but will not work well (the service logs them at start).
-        self.setup_warnings: list[str] = []
+        #: Settings that work but will not work well, as (log event, sentence): the service logs
+        #: them at start.
+        self.setup_warnings: list[tuple[str, str]] = []
         if not driver.measures_velocity:
             noisy = count_noise_warning(arm.encoders.counts_per_rad, self.h, loop.velocity_filter_hz,
                                         safety.start_velocity_tolerance_rad_s)
-            self.setup_warnings += [noisy] if noisy else []
+            self.setup_warnings += [("velocity_count_noise", noisy)] if noisy else []
         self.writer_errors = self._writer.errors
         self._sessions = Sessions(self._writer, {"seed": loop.seed, "period_s": self.h, "driver": driver.name,
                                                  "model_param_scale": loop.model_param_scale,
@@ -241,6 +242,7 @@ class ControlLoop:
         self.driver.open()
         self._writer.start()
         self._opened = True
+        self._t_last_start = None     # the first cycle after an open has no busy predecessor
 
     def close(self) -> None:
         """Outputs off (best effort), end any recording, close the driver, stop the writer.  Idempotent."""

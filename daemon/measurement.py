@@ -75,8 +75,9 @@ class Measurement:
         self.homed = [False, False, False]
         self.q = np.zeros(3)
         self.qd = np.zeros(3)
-        #: Per joint, the velocity one encoder count makes over the last sample interval [rad/s]
-        #: (0 when the device measures velocity): the quantization noise of ``qd`` at rest.
+        #: Per joint, the velocity one encoder count makes in ``qd`` over the last sample interval
+        #: [rad/s] (times the velocity filter's gain; 0 when the device measures velocity): the
+        #: quantization noise of ``qd`` at rest.
         self.qd_resolution: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self._inv_counts = tuple(1.0 / abs(c) for c in arm.encoders.counts_per_rad)
         self.fb: Feedback | None = None
@@ -152,7 +153,11 @@ class Measurement:
         self.qd = self.velocity.update(q, fb.qd_rad_s, dt)    # the same floats as self.q
         vdt = self.velocity.last_dt_s
         inv = self._inv_counts
-        self.qd_resolution = (0.0, 0.0, 0.0) if vdt is None else (inv[0] / vdt, inv[1] / vdt, inv[2] / vdt)
+        if vdt is None:
+            self.qd_resolution = (0.0, 0.0, 0.0)
+        else:
+            g = self.velocity.last_gain / vdt
+            self.qd_resolution = (inv[0] * g, inv[1] * g, inv[2] * g)
         qd = self.qd.tolist()
         if not (math.isfinite(qd[0]) and math.isfinite(qd[1]) and math.isfinite(qd[2])):
             self._fault("nonfinite_feedback", "velocity not finite", now)

@@ -249,8 +249,8 @@ class Service:
             return EXIT_RUNTIME
         log.info("driver_open", driver=cfg.driver, period_s=cfg.loop.period_s, run_dir=str(run_dir),
                  config=cfg.sources.get("entry"), loop_pid=pid)
-        for warning in loop.setup_warnings:
-            log.warning("velocity_count_noise", detail=warning)
+        for event, detail in loop.setup_warnings:
+            log.warning(event, detail=detail)
         try:
             return self._serve(proxy, server, drain)
         finally:

@@ -6,7 +6,8 @@ The velocity tolerance is judged above the noise of differenced counts: a joint 
 angle flickers by one encoder count shows |q'| = one count over the sample interval, which at
 1 kHz (0.154 rad/s on joints 2 and 3 of the Scorbot) is three times the shipped 0.05 rad/s, so a
 rule without that allowance never lets a 1 kHz run start.  The allowance is the velocity of one
-count (``qd_resolution_rad_s``, 0 where the device measures velocity itself).
+count as the estimate shows it (``qd_resolution_rad_s``: the velocity filter's share of it when
+one is set, 0 where the device measures velocity itself).
 If that has not happened ``timeout_s`` after the approach's planned end, the run is refused with
 the reason (the joint and the error that was still outside), not started from a sagging pose.
 Pure logic on the loop's time: daemon/activity.py feeds it one sample per cycle.

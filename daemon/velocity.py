@@ -28,6 +28,9 @@ class VelocityEstimator:
         self._qd = [0.0, 0.0, 0.0]
         #: The time step [s] the last estimate was differentiated over (None: passed through or no history).
         self.last_dt_s: float | None = None
+        #: The share of the last raw difference that reached the estimate (the filter's gain over
+        #: ``last_dt_s``: 1 unfiltered): one count's flicker reads as at most this x count / dt.
+        self.last_gain = 1.0
 
     def reset(self, joints: Sequence[int] | None = None) -> None:
         """Forget the history (all joints, or the 0-based ``joints`` whose zero just moved)."""
@@ -58,7 +61,7 @@ class VelocityEstimator:
         raw = [(a - b) / dt for a, b in zip(qa, self._q_prev)]
         raw = [r if math.isfinite(r) else 0.0 for r in raw]   # a joint just re-zeroed has no history
         if self.filter_hz > 0.0:
-            alpha = 1.0 - math.exp(-2.0 * math.pi * self.filter_hz * dt)
+            alpha = self.last_gain = filter_gain(self.filter_hz, dt)
             self._qd = [v + alpha * (r - v) for v, r in zip(self._qd, raw)]
         else:
             self._qd = raw
@@ -66,22 +69,29 @@ class VelocityEstimator:
         return np.array(self._qd)
 
 
+def filter_gain(filter_hz: float, dt_s: float) -> float:
+    """The first-order low-pass's gain over one step: the share of a new raw sample that reaches
+    the estimate (``1 - exp(-2 pi f dt)``; 1 for ``filter_hz`` = 0, no filter)."""
+    return 1.0 - math.exp(-2.0 * math.pi * filter_hz * dt_s) if filter_hz > 0.0 else 1.0
+
+
 def count_noise_warning(counts_per_rad: Sequence[float], period_s: float, filter_hz: float,
                         tolerance_rad_s: float) -> str | None:
-    """A sentence for the log when differenced counts are too noisy for this period, else None.
+    """A sentence for the log when one count's flicker reads as more velocity than the settled
+    start's tolerance at this period and filter, else None.
 
-    One encoder count of flicker at rest reads as ``1 / (counts_per_rad * period_s)`` rad/s (at
-    1 kHz 0.154 rad/s on the Scorbot's joints 2 and 3, at 100 Hz 0.015).  Unfiltered, above the
-    settled start's velocity tolerance ``tolerance_rad_s``, the hold law hunts by several counts
-    after a move (measured at 1 kHz: the start settled 1-3 s after the approach instead of at its
+    One encoder count of flicker at rest reads as ``gain / (counts_per_rad * period_s)`` rad/s
+    (:func:`filter_gain`; unfiltered, at 1 kHz 0.154 rad/s on the Scorbot's joints 2 and 3, at
+    100 Hz 0.015).  Above ``tolerance_rad_s`` the hold law hunts by several counts after a move
+    (measured at 1 kHz unfiltered: the start settled 1-3 s after the approach instead of at its
     end, and now and then not within the timeout), and every command carries K_D times that noise.
-    ``filter_hz`` > 0 (``loop.velocity_filter_hz``) is the remedy, so it silences the warning.
+    A low enough ``filter_hz`` (``loop.velocity_filter_hz``: 50 Hz at 1 kHz reads 0.042 rad/s) is
+    the remedy.
     """
-    if filter_hz > 0.0:
-        return None
-    noise = max(1.0 / abs(c) for c in counts_per_rad) / period_s
+    noise = filter_gain(filter_hz, period_s) * max(1.0 / abs(c) for c in counts_per_rad) / period_s
     if noise <= tolerance_rad_s:
         return None
-    return (f"loop.velocity_filter_hz is 0 at a {period_s * 1e3:g} ms period: one encoder count reads as "
-            f"{noise:.3f} rad/s of velocity, above the settled start's {tolerance_rad_s:g} rad/s, and K_D times it "
-            f"goes into every command; set loop.velocity_filter_hz (100 at 1 kHz, docs/operations.md)")
+    setting = (f"loop.velocity_filter_hz = {filter_hz:g}" if filter_hz > 0.0 else "loop.velocity_filter_hz is 0")
+    return (f"{setting} at a {period_s * 1e3:g} ms period: one encoder count reads as {noise:.3f} rad/s of velocity, "
+            f"above the settled start's {tolerance_rad_s:g} rad/s, and K_D times it goes into every command; "
+            f"set loop.velocity_filter_hz lower (50 at 1 kHz, docs/operations.md)")

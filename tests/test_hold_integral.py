@@ -21,6 +21,7 @@ from daemon.loop import LoopConfig
 from daemon.safety import SafetyConfig, State
 from daemon.settle import Settle, SettleRule
 from daemon.telemetry import PHASE_TRAJECTORY
+from daemon.velocity import VelocityEstimator, count_noise_warning, filter_gain
 
 H = 0.01
 Q_S = np.array([0.0, 0.4, -0.9])
@@ -315,21 +316,38 @@ def test_the_hand_over_in_the_loop_is_continuous(controller):
         rig.close()
 
 
-def test_differenced_counts_at_1_khz_without_a_filter_are_named_at_start():
-    """The loop names the setting (the service logs it): 1 kHz on counts with no velocity filter;
-    not at the article's 100 Hz, not with a filter, not when the device measures velocity."""
-    from daemon.velocity import count_noise_warning
-
+def test_differenced_counts_too_noisy_for_the_period_are_named_at_start():
+    """The loop names the setting (the service logs it) when one count reads as more than the
+    settled start's tolerance: 1 kHz unfiltered or with a filter too high to help; not at the
+    article's 100 Hz, not with 50 Hz at 1 kHz, not when the device measures velocity."""
     counts = ArmConfig().encoders.counts_per_rad
     words = count_noise_warning(counts, 0.001, 0.0, 0.05)
     assert words is not None and "loop.velocity_filter_hz is 0 at a 1 ms period" in words and "0.154 rad/s" in words
+    words = count_noise_warning(counts, 0.001, 5000.0, 0.05)
+    assert words is not None and "loop.velocity_filter_hz = 5000 at a 1 ms period" in words
     assert count_noise_warning(counts, 0.01, 0.0, 0.05) is None
-    assert count_noise_warning(counts, 0.001, 100.0, 0.05) is None
-    for period, filter_hz, measured, warned in ((0.001, 0.0, False, True), (0.001, 100.0, False, False),
+    assert count_noise_warning(counts, 0.001, 50.0, 0.05) is None
+    for period, filter_hz, measured, warned in ((0.001, 0.0, False, True), (0.001, 50.0, False, False),
                                                 (0.001, 0.0, True, False), (0.01, 0.0, False, False)):
         rig = DaemonRig(loop=LoopConfig(period_s=period, velocity_filter_hz=filter_hz, gc_freeze=False),
                         report_velocity=measured)
         try:
-            assert bool(rig.loop.setup_warnings) is warned, (period, filter_hz, measured)
+            events = [event for event, _ in rig.loop.setup_warnings]
+            assert events == (["velocity_count_noise"] if warned else []), (period, filter_hz, measured)
         finally:
             rig.close()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.0, 2000.0), st.floats(1e-4, 0.02))
+def test_one_counts_flicker_reads_at_most_the_allowance_in_the_filtered_estimate(filter_hz, dt):
+    """A joint at rest whose angle steps by one count and back: no sample of the estimate exceeds
+    the count's allowance (Measurement.qd_resolution = filter gain x count / dt)."""
+    count = 1.0 / 6503.6
+    est = VelocityEstimator(dt, filter_hz)
+    allowance = filter_gain(filter_hz, dt) * count / dt
+    peak = 0.0
+    for q in [0.0, 0.0, count, 0.0, count, count, 0.0, 0.0]:
+        qd = est.update((0.0, q, 0.0), None, dt)
+        peak = max(peak, abs(float(qd[1])))
+    assert peak <= allowance * (1 + 1e-12)

@@ -48,8 +48,13 @@ def consistent(snap) -> int:
 @given(st.integers(0, 2**40), st.integers(0, 40), st.booleans())
 def test_a_snapshot_reads_back_as_written(i: int, faults: int, run: bool) -> None:
     mm = status_shm.new_mapping()
-    status_shm.StatusWriter(mm, "loopback").write(published(i, faults=faults, run=run))
-    snap = status_shm.StatusReader(mm).read()
+    writer = status_shm.StatusWriter(mm, "loopback")
+    writer.records_lost = i % 1000
+    writer.write(published(i, faults=faults, run=run))
+    reader = status_shm.StatusReader(mm)
+    snap = reader.read()
+    assert reader.records_lost == i % 1000
+    assert snap.run is None or snap.run.progress == (i % 100) / 100.0
     assert snap is not None and snap.cycle == i and snap.driver == "loopback"
     assert len(snap.faults) == faults and (snap.run is not None) == run
     assert snap.q == (float(i), float(i) + 0.5, float(i) + 0.25)
