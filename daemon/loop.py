@@ -47,7 +47,7 @@ from daemon.request_queue import PendingRequest, Replies, RequestQueue, resolve
 from daemon.safety import FAULTS, LATCHED, POWERED, Event, SafetyConfig, SafetyMachine, State
 from daemon.sessions import ZERO3, Sessions
 from daemon.telemetry import PHASE_HOLD, Session, TelemetryWriter
-from daemon.velocity import count_noise_warning
+from daemon.velocity import velocity_setup_warnings
 from drivers.base import SAFE_COMMAND, Command, Driver, Feedback, Vec3, floats3
 
 #: At shutdown, how long the loop waits for the telemetry writer [s], and how long close() then
@@ -150,11 +150,8 @@ class ControlLoop:
         self.realtime_warnings: list[str] = []
         #: Settings that work but will not work well, as (log event, sentence): the service logs
         #: them at start.
-        self.setup_warnings: list[tuple[str, str]] = []
-        if not driver.measures_velocity:
-            noisy = count_noise_warning(arm.encoders.counts_per_rad, self.h, loop.velocity_filter_hz,
-                                        safety.start_velocity_tolerance_rad_s)
-            self.setup_warnings += [("velocity_count_noise", noisy)] if noisy else []
+        self.setup_warnings = velocity_setup_warnings(arm.encoders.counts_per_rad, self.h, loop.velocity_filter_hz,
+                                                      safety.start_velocity_tolerance_rad_s, driver.measures_velocity)
         self.writer_errors = self._writer.errors
         self._sessions = Sessions(self._writer, {"seed": loop.seed, "period_s": self.h, "driver": driver.name,
                                                  "model_param_scale": loop.model_param_scale,

@@ -107,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         rd = check_run_dir(cfg.run_dir(), create=False)
         problems = [*device_problems(cfg.driver, cfg.driver_options), *([rd.error] if rd.error else [])]
-        for text in [*problems, *([rd.warning] if rd.warning else [])]:
+        for text in [*problems, *([rd.warning] if rd.warning else []), *setup_warnings(cfg)]:
             print(f"scorbotd: {text}", file=sys.stderr)
         if problems:
             print(f"scorbotd: configuration OK ({cfg.sources['entry']}, driver {cfg.driver}), but it cannot "
@@ -120,6 +120,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging_setup.configure(cfg.service.log_level)
     faulthandler.register(signal.SIGUSR1, all_threads=True)   # kill -USR1: every thread's stack to the log
     return Service(cfg).run()
+
+
+def setup_warnings(cfg: ServiceConfig) -> list[str]:
+    """``--check``'s warnings about settings that start but will not work well (the loop logs the
+    same ones at start: ``ControlLoop.setup_warnings``)."""
+    from daemon.velocity import velocity_setup_warnings
+    from drivers.registry import create_driver
+
+    driver = create_driver(cfg.driver, cfg.arm, cfg.driver_options)     # built, not opened
+    return [f"warning: {text}" for _, text in velocity_setup_warnings(
+        cfg.arm.encoders.counts_per_rad, cfg.loop.period_s, cfg.loop.velocity_filter_hz,
+        cfg.safety.start_velocity_tolerance_rad_s, driver.measures_velocity)]
 
 
 class Service:

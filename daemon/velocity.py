@@ -95,3 +95,13 @@ def count_noise_warning(counts_per_rad: Sequence[float], period_s: float, filter
     return (f"{setting} at a {period_s * 1e3:g} ms period: one encoder count reads as {noise:.3f} rad/s of velocity, "
             f"above the settled start's {tolerance_rad_s:g} rad/s, and K_D times it goes into every command; "
             f"set loop.velocity_filter_hz lower (50 at 1 kHz, docs/operations.md)")
+
+
+def velocity_setup_warnings(counts_per_rad: Sequence[float], period_s: float, filter_hz: float,
+                            tolerance_rad_s: float, measures_velocity: bool) -> list[tuple[str, str]]:
+    """The start-up warnings about the velocity estimate, as (log event, sentence): the loop's
+    ``setup_warnings`` and ``scorbotd --check``.  None when the device measures velocity."""
+    if measures_velocity:
+        return []
+    noisy = count_noise_warning(counts_per_rad, period_s, filter_hz, tolerance_rad_s)
+    return [("velocity_count_noise", noisy)] if noisy else []

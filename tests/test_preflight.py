@@ -86,3 +86,15 @@ def test_no_writable_kernel_cache_is_warned_before_the_compile(tmp_path: Path) -
     assert proc.returncode == 2, proc.stderr
     events = [json.loads(ln)["event"] for ln in proc.stderr.splitlines() if ln.startswith("{")]
     assert events[0] == "kernel_cache_unwritable" and "run_dir_failed" in events, events
+
+
+def test_check_warns_of_a_velocity_too_noisy_for_the_period(tmp_path: Path) -> None:
+    """1 kHz on differenced counts with no filter: --check names the setting (exit 0: the daemon
+    would start); with the recommended 50 Hz filter, or at the shipped 100 Hz, it says nothing."""
+    runs = ("--run-dir", str(tmp_path / "runs"))
+    noisy = scorbotd("--check", *runs, "--set", "loop.period_s=0.001")
+    assert noisy.returncode == 0 and "configuration OK" in noisy.stdout
+    assert "warning: loop.velocity_filter_hz is 0 at a 1 ms period" in noisy.stderr and "50 at 1 kHz" in noisy.stderr
+    for extra in (("--set", "loop.period_s=0.001", "--set", "loop.velocity_filter_hz=50"), ()):
+        quiet = scorbotd("--check", *runs, *extra)
+        assert quiet.returncode == 0 and "velocity_filter_hz" not in quiet.stderr, quiet.stderr
