@@ -6,9 +6,10 @@ In order, per joint (limits from ``ArmConfig.limits``):
    (the component of u pointing outward is removed); a breach by more than
    ``SafetyConfig.soft_limit_margin_rad`` *while moving outward* faster than
    ``soft_limit_deadband_rad_s`` plus the velocity one encoder count makes in the estimate over
-   the sample interval (``qd_resolution``, the velocity filter's share of it when one is set) is reported (the loop makes it a category-1 fault).  Both keep
-   the velocity noise of an arm at rest from counting as motion: a count flickering at a 5 ms
-   sample interval (a real-clock cycle soon after a late one) reads 0.031 rad/s on the shoulder,
+   the sample interval (``qd_resolution``, the velocity filter's share of it when one is set) is
+   reported (the loop makes it a category-1 fault).  Both keep the velocity noise of an arm at
+   rest from counting as motion: a count flickering at a 5 ms sample interval (a real-clock
+   cycle soon after a late one) reads 0.031 rad/s on the shoulder,
    above the 0.02 rad/s deadband alone, which faulted an arm resting on its end stop;
 2. velocity limit: above ``velocity_limit_factor * v_max`` the drive pushing the joint faster in
    its direction of motion is removed;
