@@ -109,13 +109,20 @@ def deployment_plant(driver: str, driver_options: Any, name: str | None = None) 
 
 
 def scenario_driver(trajectory: Trajectory, arm: ArmConfig, *, seed: int, realism: bool,
-                    clock: SimClock, plant: str | PlantOptions | None = None) -> LoopbackDriver:
+                    clock: SimClock, plant: str | PlantOptions | None = None,
+                    differenced_velocity: bool | None = None) -> LoopbackDriver:
     """The loopback driver of a scenario: absolute encoders at the trajectory's start pose, the
-    simulated arm's plant ``plant`` (see :func:`plant_options`)."""
+    simulated arm's plant ``plant`` (see :func:`plant_options`); ``differenced_velocity``: the
+    loop differentiates counts (True) or the plant's velocity is measured (False); None: as
+    ``realism`` says."""
     sim = SimArmOptions(initial_q_rad=tuple(float(v) for v in trajectory.start_q), absolute_encoders=True,  # type: ignore[arg-type]
                         noise_counts=REALISM.noise_counts if realism else 0.0, seed=seed,
                         plant=plant_options(plant))
-    options = LoopbackOptions(sim=sim, report_velocity=REALISM.report_velocity if realism else True,
+    if differenced_velocity is None:
+        report = REALISM.report_velocity if realism else True
+    else:
+        report = not differenced_velocity
+    options = LoopbackOptions(sim=sim, report_velocity=report,
                               actuator_delay_cycles=REALISM.actuator_delay_cycles if realism else 0)
     return LoopbackDriver(arm, options, clock.now)
 
@@ -124,10 +131,12 @@ def run_scenario(trajectory: Trajectory, controller: str, *, arm: ArmConfig, con
                  seed: int = 0, realism: bool = False, run_root: Path | None = None,
                  loop: LoopConfig | None = None, safety: SafetyConfig | None = None,
                  config_snapshot: dict[str, Any] | None = None,
-                 plant: str | PlantOptions | None = None) -> ScenarioResult:
+                 plant: str | PlantOptions | None = None,
+                 differenced_velocity: bool | None = None) -> ScenarioResult:
     """Run ``trajectory`` with ``controller`` through the control loop on the simulated clock,
     the simulated arm being ``plant`` (a name of :data:`~controller.plants.PLANT_NAMES` or its
-    options; None: ``nominal``, the controllers' model).
+    options; None: ``nominal``, the controllers' model); ``differenced_velocity`` as
+    :func:`scenario_driver` (None: the plant's velocity, or with ``realism`` differenced counts).
 
     Raises:
         ValueError: an unknown controller or plant name.
@@ -141,7 +150,8 @@ def run_scenario(trajectory: Trajectory, controller: str, *, arm: ArmConfig, con
                                        controller_delay_cycles=REALISM.controller_delay_cycles)
     safety = safety or SafetyConfig()
     clock = SimClock(loop_cfg.period_s)
-    driver = scenario_driver(trajectory, arm, seed=seed, realism=realism, clock=clock, plant=plant)
+    driver = scenario_driver(trajectory, arm, seed=seed, realism=realism, clock=clock, plant=plant,
+                             differenced_velocity=differenced_velocity)
     cl = ControlLoop(arm=arm, driver=driver, controllers=controllers, loop=loop_cfg, safety=safety, clock=clock,
                      run_root=run_root, config_snapshot=config_snapshot, keep_telemetry=True,
                      realism=dataclasses.asdict(REALISM) if realism else None)

@@ -27,6 +27,8 @@ CASES = {
                             lambda d: d["ratio"]),
     "plant_seeds.py": (["--fit"], lambda d: d["torque_per_u_n_m"]),
     "cli_startup.py": (["--runs", "1"], lambda d: d["import_ratio_cli_over_eager"]),
+    "period_tracking.py": (["--period-ms", "10", "--controllers", "pd", "--filter-hz", "50"],
+                           lambda d: d["runs"][0]["e_max"]),
 }
 
 

@@ -89,3 +89,16 @@ def test_header_marks_realism_and_result_records_the_loop_timing(tmp_path, reali
     assert timing["lateness_max_s"] == float(lateness.max())
     assert timing["lateness_p99_s"] == float(np.percentile(lateness, 99))
     assert timing["period_s"] == 0.01 and timing["late_cycles"] == int((lateness >= 0.01).sum())
+
+
+def test_the_scenario_velocity_is_the_plants_unless_counts_are_asked_for():
+    """differenced_velocity: None follows realism (plant velocity without it, counts with it);
+    True and False choose; with counts the run differs (the quantization reaches the laws)."""
+    traj = _traj()
+    for realism, asked, measured in ((False, None, True), (True, None, False), (False, True, False),
+                                     (True, False, True)):
+        driver = scenario_driver(traj, ARM, seed=0, realism=realism, clock=SimClock(0.01), differenced_velocity=asked)
+        assert driver.measures_velocity is measured, (realism, asked)
+    ideal = run_scenario(traj, "pd", arm=ARM, controllers=ControllersConfig(), seed=0)
+    counts = run_scenario(traj, "pd", arm=ARM, controllers=ControllersConfig(), seed=0, differenced_velocity=True)
+    assert ideal.indices != counts.indices
