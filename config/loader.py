@@ -257,7 +257,7 @@ def _build_tree(tree: Mapping[str, Any], source: str) -> ServiceConfig:
 
     sections = {k: tree.get(k) for k in _SECTIONS}
     rest = {k: v for k, v in tree.items() if k not in sections}
-    allowed = sorted([*(f.name for f in dataclasses.fields(_EntryFile)), *_SECTIONS])
+    allowed = sorted([*(f.name for f in dataclasses.fields(_EntryFile)), *_SECTIONS, "controller_override"])
     unknown = sorted((k for k in rest if k not in allowed), key=str)
     if unknown:                                # checked here: _EntryFile alone knows only part of them
         raise ConfigError(source, str(unknown[0]), rest[unknown[0]], f"unknown key; allowed keys: {', '.join(allowed)}")
@@ -267,6 +267,10 @@ def _build_tree(tree: Mapping[str, Any], source: str) -> ServiceConfig:
         override = rest["driver"].pop("override")
         if not isinstance(override, Mapping):
             raise ConfigError(source, "driver.override", override, "a mapping of driver options")
+    controller_override = rest.pop("controller_override", None) or {}
+    if not isinstance(controller_override, Mapping):
+        raise ConfigError(source, "controller_override", controller_override,
+                          "a mapping of controller name -> settings merged over its file")
     head = build(_EntryFile, rest, source=source)
     loop = build(LoopConfig, sections["loop"], source=source, key="loop")
     safety = build(SafetyConfig, sections["safety"], source=source, key="safety")
@@ -275,11 +279,12 @@ def _build_tree(tree: Mapping[str, Any], source: str) -> ServiceConfig:
     if head.motor_direction is not None:    # the deployment's wiring over the arm file's default
         arm = dataclasses.replace(arm, motors=Motors(head.motor_direction))
     driver_options = _driver_options(head.driver, arm, source, override)
-    controllers = _controllers(head.controllers, source)
+    controllers = _controllers(head.controllers, source, controller_override)
     sources = {"entry": source, "arm": head.arm,
                "motor_direction": source if head.motor_direction is not None else head.arm,
                "driver_options": head.driver.options or "<defaults>",
-               **{f"controllers.{k}": v for k, v in head.controllers.items()}}
+               **{f"controllers.{k}": v for k, v in head.controllers.items()},
+               **({"controller_override": source} if controller_override else {})}
     return ServiceConfig(arm, head.driver.name, driver_options, controllers, loop, safety, service, sources)
 
 
@@ -317,17 +322,41 @@ def _check_driver(name: str, arm: ArmConfig, options: Mapping[str, Any], where: 
         raise ConfigError(where, prefix, dict(options), str(exc)) from exc
 
 
-def _controllers(files: Mapping[str, str], source: str) -> "ControllersConfig":
+def _controllers(files: Mapping[str, str], source: str,
+                 override: Mapping[str, Any] | None = None) -> "ControllersConfig":
+    """Each controller's file, built, with the entry file's ``controller_override.<name>`` merged
+    over it (the way ``driver.override`` is over the driver's options file): an error in a file
+    names the file, an error the override brought names the entry file and the override's key."""
     from controller.factory import ControllersConfig
 
     hints = get_type_hints(ControllersConfig)
     known = [f.name for f in dataclasses.fields(ControllersConfig)]
+    override = override or {}
+    for name, settings in override.items():
+        if name not in known:
+            raise ConfigError(source, f"controller_override.{name}", settings, f"a controller name: {', '.join(known)}")
+        if not isinstance(settings, Mapping):
+            raise ConfigError(source, f"controller_override.{name}", settings,
+                              f"a mapping of {name} settings (the keys of its file)")
     parts = {}
     for name, file in files.items():
         if name not in known:
             raise ConfigError(source, f"controllers.{name}", file, f"a controller name: {', '.join(known)}")
-        parts[name] = build(hints[name], read_yaml(file), source=file)
+        content = read_yaml(file)
+        parts[name] = build(hints[name], content, source=file)
+        if name in override:
+            parts[name] = _overridden(hints[name], _merge(content, override[name]), name, source)
+    for name in override.keys() - files.keys():      # no file: the override over the defaults
+        parts[name] = _overridden(hints[name], dict(override[name]), name, source)
     return ControllersConfig(**parts)
+
+
+def _overridden(cls: Any, content: Mapping[str, Any], name: str, source: str) -> Any:
+    try:
+        return build(cls, content, source=source)
+    except ConfigError as exc:
+        raise ConfigError(source, ".".join(p for p in (f"controller_override.{name}", exc.key) if p),
+                          exc.value, exc.allowed) from exc
 
 
 # --------------------------------------------------------------------------- trajectories

@@ -2,6 +2,7 @@
 precedence command line > environment > file > defaults; trajectories by name or path."""
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import pytest
@@ -195,6 +196,38 @@ def test_driver_override_merges_over_the_options_file_and_names_the_entry(tmp_pa
         and "watchdog_s" in info.value.key
 
 
+def test_controller_override_merges_over_the_controllers_file_and_names_the_entry(tmp_path: Path) -> None:
+    """The 1 kHz recipe without a copied file: settings merged over each controller's file (its
+    other settings stay), over the defaults of a controller without a file, from the file or
+    from --set; a bad one names the entry file (or the option) and the override's key."""
+    text = ENTRY + "controller_override: {{pd: {{gains: {{k_d: [1.0, 1.0, 1.0]}}}}, " \
+                   "dhp: {{learning_rate_actor: [0.01, 0.01, 0.01]}}}}\n"
+    entry = write_entry(tmp_path, text)
+    cfg = load_service_config(entry, env={})
+    assert cfg.controllers.pd.gains.k_d == (1.0, 1.0, 1.0)
+    (tmp_path / "plain").mkdir()
+    plain = load_service_config(write_entry(tmp_path / "plain"), env={}).controllers
+    assert cfg.controllers.pd.gains.lambda_ == plain.pd.gains.lambda_ and plain.pd.gains.k_d == (1.2, 1.2, 1.2)
+    assert cfg.controllers.pd == dataclasses.replace(plain.pd, gains=cfg.controllers.pd.gains)   # nothing else moved
+    assert cfg.controllers.dhp.learning_rate_actor == (0.01, 0.01, 0.01)
+    assert cfg.controllers.dhp.learning_rate_critic == (0.1, 0.1, 0.1)   # the default stays
+    assert cfg.sources["controller_override"] == str(entry)
+    cli = [parse_set_option("controller_override.dhp.learning_rate_critic=[0.01, 0.01, 0.01]")]
+    assert load_service_config(entry, cli, env={}).controllers.dhp.learning_rate_critic == (0.01, 0.01, 0.01)
+    for bad, key in (("controller_override: {{pd: {{gains: {{k_dd: 1}}}}}}", "controller_override.pd.gains"),
+                     ("controller_override: {{ppd: {{}}}}", "controller_override.ppd"),
+                     ("controller_override: {{pd: 3}}", "controller_override.pd"),
+                     ("controller_override: [1]", "controller_override")):
+        entry = write_entry(tmp_path, ENTRY + bad + "\n")
+        with pytest.raises(ConfigError) as info:
+            load_service_config(entry, env={})
+        assert info.value.source == str(entry) and info.value.key.startswith(key), (bad, info.value)
+    with pytest.raises(ConfigError) as info:
+        load_service_config(write_entry(tmp_path), [parse_set_option("controller_override.dhp.gamma=7")], env={})
+    assert info.value.source == "command line --set controller_override.dhp.gamma"
+    assert info.value.key == "controller_override.dhp.gamma"
+
+
 def test_only_regular_files_below_the_cap_are_read(tmp_path: Path) -> None:
     import os
 
@@ -223,7 +256,7 @@ def test_an_unknown_top_level_key_lists_every_allowed_key(tmp_path: Path) -> Non
         load_service_config(entry, env={})
     allowed = info.value.allowed.split("allowed keys: ")[1].split(", ")
     assert {"loop", "safety", "service", "arm", "driver", "controllers", "format", "description",
-            "motor_direction"} == set(allowed)
+            "motor_direction", "controller_override"} == set(allowed)
     assert f"{entry}:7: colour" in str(info.value)            # the file and the line of the key
 
 
