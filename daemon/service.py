@@ -221,6 +221,12 @@ class Service:
             server.close()
             self._release_locks()
             return EXIT_RUNTIME
+        # The server's reader takes the loop's first status (published when the loop was built)
+        # before the fork: a loop process killed in the middle of a later write then leaves it
+        # that snapshot to fall back on, never a reader with none.
+        status_reader = status_shm.StatusReader(status_map)
+        if status_reader.read() is None:
+            raise RuntimeError("internal: the control loop published no status before the fork")
         pid = os.fork()
         if pid == 0:                          # the loop process: nothing of the server side runs here
             server.forget_listener()
@@ -246,7 +252,7 @@ class Service:
 
         writer = TelemetryWriter(run_dir, cfg.loop.telemetry_chunk_cycles, cfg.loop.telemetry_buffer_cycles)
         drain = TelemetryDrain(endpoint.telemetry.ring, writer, loop.sessions.header)
-        proxy = LoopProxy(server_end, status_shm.StatusReader(status_map), drain, loop, pid, svc.reply_timeout_s)
+        proxy = LoopProxy(server_end, status_reader, drain, loop, pid, svc.reply_timeout_s)
         handler = CommandHandler(proxy, arm=cfg.arm, run_root=run_dir, reply_timeout_s=svc.reply_timeout_s,
                                  status_period_s=cfg.loop.period_s, telemetry=writer, loop_config=cfg.loop)
         self._install_signals(proxy)

@@ -79,6 +79,7 @@ def test_a_reader_thread_never_sees_a_torn_snapshot() -> None:
     mm = status_shm.new_mapping()
     writer, reader = status_shm.StatusWriter(mm, "x"), status_shm.StatusReader(mm)
     writer.write(published(1))
+    assert reader.read().cycle == 1        # as the service's reader does before the fork
     done = threading.Event()
 
     def write_many() -> None:
@@ -101,6 +102,7 @@ def test_a_reader_process_never_sees_a_torn_snapshot() -> None:
     mm = status_shm.new_mapping()
     writer, reader = status_shm.StatusWriter(mm, "x"), status_shm.StatusReader(mm)
     writer.write(published(1))
+    assert reader.read().cycle == 1        # as the service's reader does before the fork
     pid = os.fork()
     if pid == 0:
         try:
@@ -112,6 +114,22 @@ def test_a_reader_process_never_sees_a_torn_snapshot() -> None:
     while os.waitpid(pid, os.WNOHANG) == (0, 0):
         seen.add(consistent(reader.read()))
     assert consistent(reader.read()) == 29999 and len(seen) > 1
+
+
+def test_a_writer_killed_mid_write_never_hangs_a_reader() -> None:
+    """A loop process SIGKILLed inside a write leaves the sequence counter odd for good: a
+    reader that had a snapshot keeps returning it after READ_TRIES tries, one that never had
+    one returns None (it used to wait for it for ever: the service then hung instead of
+    reporting the dead loop process and exiting 1)."""
+    mm = status_shm.new_mapping()
+    writer, before = status_shm.StatusWriter(mm, "x"), status_shm.StatusReader(mm)
+    writer.write(published(7))
+    assert before.read().cycle == 7
+    word = np.ndarray((1,), dtype=np.uint64, buffer=mm, offset=0)
+    word[0] = word[0] + 1                 # the writer's "begin" store, and then it died
+    assert before.read().cycle == 7 and before.retries == status_shm.READ_TRIES
+    after = status_shm.StatusReader(mm)
+    assert after.read() is None and after.retries == status_shm.READ_TRIES
 
 
 def test_a_torn_payload_is_rejected_by_its_crc() -> None:

@@ -125,10 +125,14 @@ class StatusReader:
         self.records_lost = 0
 
     def read(self) -> StatusSnapshot | None:
-        """The latest consistent snapshot, None before the first write."""
+        """The latest consistent snapshot: after :data:`READ_TRIES` torn copies the last one
+        accepted, or None when none ever was (before the first write, or a writer that died in
+        the middle of its first write since this reader began).  Never waits without bound: a
+        writer killed mid-write leaves the sequence counter odd for good (the service's reader
+        reads once before the fork, so it always has one to fall back on)."""
         mm = self._mm
         attempt = 0
-        while attempt < READ_TRIES or self._snap is None:   # the first snapshot is waited for
+        while attempt < READ_TRIES:
             attempt += 1
             seq = int(self._seq_word[0])
             if seq == self._seq:
