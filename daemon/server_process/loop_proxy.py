@@ -172,15 +172,23 @@ class LoopProxy:
     # ---- the reader thread
 
     def _read(self) -> None:
-        while not self._frames.eof:
-            try:
-                got = self._frames.read_blocking()
-            except frames.FrameError as exc:
-                log.error("loop_channel_broken", error=str(exc))
-                break
-            for kind, body in got:
-                self._frame(kind, body)
-        self._ended()
+        try:
+            while not self._frames.eof:
+                try:
+                    got = self._frames.read_blocking()
+                except frames.FrameError as exc:
+                    log.error("loop_channel_broken", error=str(exc))
+                    break
+                for kind, body in got:
+                    try:
+                        self._frame(kind, body)
+                    except Exception as exc:  # noqa: BLE001 - one bad frame must not end the reader
+                        log.error("loop_frame_unreadable", kind=chr(kind) if 32 <= kind < 127 else kind,
+                                  bytes=len(body), error=f"{type(exc).__name__}: {exc}")
+        finally:
+            # Whatever ends the reader, the service must learn that the loop is gone (it waits for
+            # ``ended`` to report loop_process_died and exit); a reader that died silently hung it.
+            self._ended()
 
     def _frame(self, kind: int, body: bytes) -> None:
         if kind == frames.REPLY:
