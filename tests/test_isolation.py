@@ -66,6 +66,19 @@ def estop_is_taken(d: Daemon) -> None:
     assert d_status_state(d) == "ESTOP"
 
 
+def reset_when_a_slot_is_free(d: Daemon) -> None:
+    """``reset`` during a flood of 15 clients: the daemon promises only stop, estop and status a
+    way in while its 16 slots are full, and the slot of the status just asked for may not be
+    free yet when reset connects (seen once: exit 1).  Retried while that is the refusal."""
+    def accepted() -> bool:
+        code, out, err = ctl(d, "reset")
+        if code == 0:
+            return True
+        assert "too many clients" in out + err, (code, out, err)    # no other refusal is acceptable
+        return False
+    d.wait_until(accepted, "a reset to find a free slot")
+
+
 def d_status_state(d: Daemon) -> str:
     """The state, asking again while a flood holds every slot (the reserved one serves status)."""
     got: list[str] = []
@@ -130,7 +143,7 @@ def test_estop_is_taken_during_a_flood_of_status_pollers_and_clients_that_never_
         daemon.wait_until(lambda: flood.done >= 50, "the pollers to be served")
         for _ in range(3):
             estop_is_taken(daemon)
-            assert ctl(daemon, "reset")[0] == 0
+            reset_when_a_slot_is_free(daemon)
     finally:
         flood.stop()
 
