@@ -230,7 +230,11 @@ def timing_daemon_args(period_s: float, stats_window_cycles: int, fifo: bool,
             # These benches measure timing: a lateness spike of a loaded host lets the loopback
             # plant move further in one cycle than the encoder-jump check allows at 1 kHz (it
             # would fault the run).
-            "safety.encoder_jump_floor_rad": "0.1"}
+            "safety.encoder_jump_floor_rad": "0.1",
+            # ... and they wait for tracking: at 1 kHz on a loaded host (the suite's smoke run on
+            # the default policy) the late cycles kept the hold law 1.5 mrad off the start for the
+            # whole 10 s.  What is measured is the loop's timing, so the start may be 5 mrad off.
+            "safety.start_position_tolerance_rad": "0.005"}
     if period_s < 0.01:
         # What docs/operations.md tells a 1 kHz deployment: differenced counts are too noisy for
         # the hold law and the settled start without it (the daemon warns velocity_count_noise).

@@ -20,7 +20,8 @@ CASES = {
     "scenario_speed.py": (["--runs", "1", "--controllers", "pd"], lambda d: d["results"][0]["per_cycle_split"]),
     "controller_step.py": (["--steps", "5000"], lambda d: d["controllers"]["dhp"]["step_p50_us"]),
     "driver_rtt.py": (["--cycles", "2000"], lambda d: d["drivers"]["loopback"]),
-    "loop_realtime.py": (["--seconds", "0.3", "--scheduler", "default", "--spin-us", "0", "--repeats", "1"],
+    "loop_realtime.py": (["--seconds", "0.3", "--scheduler", "default", "--spin-us", "0", "--repeats", "1",
+                          "--period-ms", "10"],      # 100 Hz: the smoke run is about the bench, not 1 kHz
                          lambda d: d["default"]["miss_rate_pp_over_bare"]),
     "driver_soak.py": (["--seconds", "0.4", "--block", "0.2"], lambda d: d["settings"]["new"]["miss_span_s"]),
     "sweep_throughput.py": (["--points", "1", "--workers", "1"],
