@@ -19,6 +19,7 @@ import collections
 import concurrent.futures
 import marshal
 import pickle
+import select
 import socket
 import struct
 import time
@@ -63,6 +64,15 @@ class LoopEndpoint:
         self.stop_datagrams = 0                  # datagrams read (statistics, tests)
         self._inputs_ns = 0                      # CLOCK_MONOTONIC [ns] of this cycle's inputs
         self._answered: dict[str, bytes | None] = {}   # nonce -> answer of the last stop datagrams
+        # Whether there is anything to read, asked with one poll(0) per socket: a read that finds
+        # nothing raises BlockingIOError, which cost ~25 us a cycle each on a slow host (two of
+        # them were ~8 % of a 1 kHz DHP cycle), where the poll costs ~2 us.  A poll object is a
+        # list of fds in this process, so one built before the fork works in the child.  The
+        # service binds the stop socket after building the endpoint: its poll object follows
+        # whatever socket ``stop_socket`` holds (built again when that changes).
+        self._channel_poll = _poller(channel)
+        self._stop_poll: select.poll | None = None
+        self._stop_polled: socket.socket | None = None
 
     # ---- before the fork / in the child
 
@@ -98,8 +108,13 @@ class LoopEndpoint:
             loop.request_shutdown()
         if self._waiting:
             self._expire()
-        if self.stop_socket is not None:
-            self._stop_datagrams()
+        sock = self.stop_socket
+        if sock is not None:
+            if sock is not self._stop_polled:
+                self._stop_poll, self._stop_polled = _poller(sock), sock
+            assert self._stop_poll is not None
+            if self._stop_poll.poll(0):
+                self._stop_datagrams()
 
     def _expire(self) -> None:
         now_ns = time.monotonic_ns()
@@ -160,7 +175,7 @@ class LoopEndpoint:
             self._warned = True
             for warning in self.loop.realtime_warnings:
                 self._event("realtime_not_granted", detail=warning)
-        if not self.server_lost:
+        if not self.server_lost and self._channel_poll.poll(0):    # data, end of file or an error
             try:
                 got = self._reader.read_some(REQUEST_BYTES_PER_CYCLE)
             except frames.FrameError as exc:
@@ -256,3 +271,10 @@ class LoopEndpoint:
             if s is not None:
                 s.close()
 
+
+def _poller(sock: socket.socket) -> select.poll:
+    """A poll object for ``sock``: it reports readable data, the peer's end (POLLHUP) and errors
+    (POLLERR, POLLNVAL: the read that follows turns them into end of file)."""
+    poller = select.poll()
+    poller.register(sock, select.POLLIN)
+    return poller
