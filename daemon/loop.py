@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import collections
 import concurrent.futures
+import math
 import threading
 import time
 from collections.abc import Callable
@@ -85,6 +86,11 @@ class LoopConfig:
     velocity_filter_hz: float = spec(0.0, ge=0.0, le=5000.0,
                                      doc="low-pass cutoff of the differentiated velocity (0: plain difference)")
     stats_window_cycles: int = spec(1024, ge=16, le=1_000_000, doc="recent cycles the timing statistics cover")
+    status_interval_s: float = spec(0.002, ge=0.0, le=1.0,
+                                    doc="shortest interval between status publications [s]: at shorter periods the "
+                                        "status is published every ceil(interval / period)-th cycle, and at once "
+                                        "when the state, the faults, homing, the phase or the run changes "
+                                        "(0: every cycle)")
     controller_delay_cycles: int = spec(0, ge=0, le=10,
                                         doc="actuator delay [cycles] every law compensates by predicting the state "
                                             "(controller/delay_compensation.py); 0: none")
@@ -125,6 +131,10 @@ class ControlLoop:
         self.arm, self.driver, self.controllers = arm, driver, controllers
         self.config, self.safety, self.clock = loop, safety, clock
         self.h = loop.period_s
+        # Every how many cycles the status is published when nothing changes (_publish_when_due).
+        self._publish_every = max(1, math.ceil(loop.status_interval_s / self.h - 1e-9))
+        self._published_key: tuple[Any, ...] | None = None
+        self._published_cycle = 0
         self.config_snapshot = config_snapshot if config_snapshot is not None else {
             "arm": to_plain(arm), "controllers": to_plain(controllers), "loop": to_plain(loop),
             "safety": to_plain(safety), "driver": driver.name}
@@ -431,7 +441,7 @@ class ControlLoop:
         self._timing.add(tick.lateness_s, exec_s, tick.missed, self.h)
         if self._cycle % 64 == 1:
             self._timing.refresh()
-        self._publish(out, now)
+        self._publish_when_due(out, now)
         self._record(now, tick.lateness_s, exec_s, ref, out, u_ctrl)
         self._sessions.finish_ending()
         if shutting_down:
@@ -647,6 +657,22 @@ class ControlLoop:
         self._activity.forget_run()
 
     # ------------------------------------------------------------------ publish
+    def _publish_when_due(self, out: ControlOutput | None, now: float) -> None:
+        """Publish this cycle's status unless the last one is younger than ``status_interval_s``
+        and nothing an operator or a test waits for has changed since (the state, the faults,
+        homing, the activity's phase, the run, its result, a commissioning report).  At 1 kHz
+        building and writing the status was ~10 % of a cycle; nobody reads it faster than every
+        few milliseconds, and whatever changes is still published in the cycle it happens."""
+        if self._publish_every > 1:
+            m, act = self._measured, self._activity
+            key = (self._machine.state, len(self._machine.faults), m.homed[0], m.homed[1], m.homed[2], act.phase,
+                   self._sessions.status_key(), id(act.commission_report))
+            if key == self._published_key and self._cycle - self._published_cycle < self._publish_every:
+                return
+            self._published_key = key
+        self._published_cycle = self._cycle
+        self._publish(out, now)
+
     def _publish(self, out: ControlOutput | None, now: float) -> None:
         """Publish the status of this cycle: its values, copied, in one tuple assigned at once.
         The :class:`StatusSnapshot` is built from it when someone reads it (:meth:`status`):

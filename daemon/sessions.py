@@ -104,6 +104,13 @@ class Sessions:
         return (self._activity[0], self._activity[1], progress,
                 str(session.run_dir) if session and session.run_dir else None)
 
+    def status_key(self) -> tuple[int, int, bool]:
+        """Changes whenever :meth:`run_parts` (other than the progress) or :meth:`last_result`
+        would: an activity starts or ends, a result is stored, or the writer's indices for it
+        arrive.  The loop publishes the status at once when it changes."""
+        sess = self._last_result_session
+        return id(self._activity), id(self._last_result), sess is not None and sess.result is not None
+
     def last_result(self) -> RunResult | None:
         """The last activity's result, with its indices once the writer has computed them."""
         res = self._last_result

@@ -337,3 +337,41 @@ def test_the_busy_time_covers_the_work_after_the_write():
         assert stats.busy_max_s >= stats.busy_p99_s >= stats.busy_p50_s
     finally:
         rig.close()
+
+
+def _published_cycles(rig: DaemonRig, n: int) -> list[int]:
+    """The status's cycle after each of ``n`` cycles."""
+    seen = []
+    for _ in range(n):
+        rig.loop.run_cycle()
+        seen.append(rig.loop.status().cycle)
+    return seen
+
+
+def test_at_a_1_ms_period_the_status_is_published_every_2_ms_and_any_change_at_once():
+    """``loop.status_interval_s`` (2 ms by default): at 1 kHz a quiet status is published every
+    second cycle, and a state change (start, then estop) is in the status of the very cycle that
+    made it, whatever the interval."""
+    rig = DaemonRig(loop=LoopConfig(gc_freeze=False, period_s=0.001))
+    try:
+        quiet = _published_cycles(rig, 20)
+        assert len(set(quiet)) == 10 and all(rig.loop.cycle_count - 20 < c for c in quiet)
+        assert all(b - a in (0, 2) for a, b in zip(quiet, quiet[1:]))
+        for kind, state in (("start", "ENABLED"), ("estop", "ESTOP")):
+            fut = rig.loop.submit(OperatorRequest(kind, source="test"))
+            while not fut.done():
+                rig.loop.run_cycle()
+            snap = rig.loop.status()
+            assert fut.result().ok and snap.state == state and snap.cycle == rig.loop.cycle_count
+    finally:
+        rig.close()
+
+
+@pytest.mark.parametrize("period_s, interval_s", [(0.01, 0.002), (0.001, 0.0), (0.002, 0.002)])
+def test_the_status_is_published_every_cycle_at_periods_no_shorter_than_the_interval(period_s, interval_s):
+    rig = DaemonRig(loop=LoopConfig(gc_freeze=False, period_s=period_s, status_interval_s=interval_s))
+    try:
+        seen = _published_cycles(rig, 10)
+        assert seen == list(range(seen[0], seen[0] + 10)) and seen[-1] == rig.loop.cycle_count
+    finally:
+        rig.close()
