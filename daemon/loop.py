@@ -86,7 +86,7 @@ class LoopConfig:
     velocity_filter_hz: float = spec(0.0, ge=0.0, le=5000.0,
                                      doc="low-pass cutoff of the differentiated velocity (0: plain difference)")
     stats_window_cycles: int = spec(1024, ge=16, le=1_000_000, doc="recent cycles the timing statistics cover")
-    status_interval_s: float = spec(0.002, ge=0.0, le=1.0,
+    status_interval_s: float = spec(0.01, ge=0.0, le=1.0,
                                     doc="shortest interval between status publications [s]: at shorter periods the "
                                         "status is published every ceil(interval / period)-th cycle, and at once "
                                         "when the state, the faults, homing, the phase or the run changes "

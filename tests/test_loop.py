@@ -348,15 +348,15 @@ def _published_cycles(rig: DaemonRig, n: int) -> list[int]:
     return seen
 
 
-def test_at_a_1_ms_period_the_status_is_published_every_2_ms_and_any_change_at_once():
-    """``loop.status_interval_s`` (2 ms by default): at 1 kHz a quiet status is published every
-    second cycle, and a state change (start, then estop) is in the status of the very cycle that
-    made it, whatever the interval."""
+def test_at_a_1_ms_period_the_status_is_published_every_10_ms_and_any_change_at_once():
+    """``loop.status_interval_s`` (10 ms by default, the article's period): at 1 kHz a quiet
+    status is published every tenth cycle, and a state change (start, then estop) is in the
+    status of the very cycle that made it, whatever the interval."""
     rig = DaemonRig(loop=LoopConfig(gc_freeze=False, period_s=0.001))
     try:
-        quiet = _published_cycles(rig, 20)
-        assert len(set(quiet)) == 10 and all(rig.loop.cycle_count - 20 < c for c in quiet)
-        assert all(b - a in (0, 2) for a, b in zip(quiet, quiet[1:]))
+        quiet = _published_cycles(rig, 40)
+        assert len(set(quiet)) == 4 and all(rig.loop.cycle_count - 40 < c for c in quiet)
+        assert all(b - a in (0, 10) for a, b in zip(quiet, quiet[1:]))
         for kind, state in (("start", "ENABLED"), ("estop", "ESTOP")):
             fut = rig.loop.submit(OperatorRequest(kind, source="test"))
             while not fut.done():
@@ -367,7 +367,7 @@ def test_at_a_1_ms_period_the_status_is_published_every_2_ms_and_any_change_at_o
         rig.close()
 
 
-@pytest.mark.parametrize("period_s, interval_s", [(0.01, 0.002), (0.001, 0.0), (0.002, 0.002)])
+@pytest.mark.parametrize("period_s, interval_s", [(0.01, 0.01), (0.001, 0.0), (0.002, 0.002), (0.02, 0.01)])
 def test_the_status_is_published_every_cycle_at_periods_no_shorter_than_the_interval(period_s, interval_s):
     rig = DaemonRig(loop=LoopConfig(gc_freeze=False, period_s=period_s, status_interval_s=interval_s))
     try:
