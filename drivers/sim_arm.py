@@ -226,6 +226,8 @@ class SimArm:
         self._requested = [0.0, 0.0, 0.0]
         self._applied = [0.0, 0.0, 0.0]      # the device output (duty / DAC scale), before the wiring
         self._wiring = np.array(options.motor_direction, dtype=np.float64)   # device output -> joint drive
+        self._drive_of: list[float] | None = None     # the _applied list that _drive_array is of
+        self._drive_array = np.zeros(3)
         self._enabled = False
         self._latched: set[str] = set()
         self._last_feed_s = self._t
@@ -490,11 +492,21 @@ class SimArm:
     def _update_applied(self) -> None:
         self._applied = list(self._requested) if self._enabled else [0.0, 0.0, 0.0]
 
+    def _drive(self) -> np.ndarray:
+        """The joint drives of the applied outputs (applied * wiring), as the compiled RK4 takes
+        them.  Kept until ``_applied`` is replaced (it always is replaced, never changed in
+        place): a cycle integrates twice (at the read and at the write) with the same output."""
+        applied = self._applied
+        if applied is not self._drive_of:
+            self._drive_of = applied
+            self._drive_array = np.array(applied, dtype=np.float64) * self._wiring
+        return self._drive_array
+
     def _integrate(self, span_s: float) -> None:
         n = max(1, math.ceil(span_s / self._step_s - 1e-9))
         dt = span_s / n
         x = np.array(self._q + self._qd, dtype=np.float64)
-        u = np.array(self._applied, dtype=np.float64) * self._wiring
+        u = self._drive()
         while n > 0:
             stalled = self.faults.stalled
             if stalled[0] or stalled[1] or stalled[2]:
@@ -513,11 +525,12 @@ class SimArm:
             if taken < 0:
                 x = np.array(self._constrain(tuple(out[:6].tolist()), tuple(out[6:].tolist()), dt),
                              dtype=np.float64)
-                u = np.array(self._applied, dtype=np.float64) * self._wiring  # an over-current trip zeroes it at once
+                u = self._drive()  # an over-current trip zeroes it at once
             else:
                 x = out[6:]
             n -= steps
-        self._q, self._qd = x[:3].tolist(), x[3:].tolist()
+        state = x.tolist()
+        self._q, self._qd = state[:3], state[3:]
 
     def _constrain(self, x0: tuple[float, ...], x: tuple[float, ...], dt: float) -> tuple[float, ...]:
         """Locked rotors and rigid, inelastic end stops after one RK4 step from state ``x0`` to
