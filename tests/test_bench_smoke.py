@@ -28,6 +28,8 @@ CASES = {
                             lambda d: d["ratio"]),
     "plant_seeds.py": (["--fit"], lambda d: d["torque_per_u_n_m"]),
     "cli_startup.py": (["--runs", "1"], lambda d: d["import_ratio_cli_over_eager"]),
+    "loop_sections.py": (["--period-ms", "10", "--seconds", "0.3", "--scheduler", "default"],
+                         lambda d: d["this"]["us_per_cycle"]["ControlLoop._cycle_body"]),
     "period_tracking.py": (["--period-ms", "10", "--controllers", "pd", "--filter-hz", "50"],
                            lambda d: d["runs"][0]["e_max"]),
 }
@@ -44,6 +46,12 @@ def test_scenario_speed_against_another_tree_prints_the_ratio() -> None:
 
 def test_scenario_speed_refuses_a_directory_that_is_not_a_checkout(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, str(ROOT / "bench" / "scenario_speed.py"), "--against", str(tmp_path)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "not a checkout of this project" in proc.stderr
+
+
+def test_loop_sections_refuses_a_directory_that_is_not_a_checkout(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "loop_sections.py"), "--against", str(tmp_path)],
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "not a checkout of this project" in proc.stderr
 
