@@ -35,7 +35,7 @@ from controller.base import ControlOutput, ControllerDiverged, Reference, Tracki
 from controller import pd, plant_model
 from controller.jit import kernel
 from controller.pd import TrackingGains, Vec3, gains_arrays, law_inputs, law_terms, require_finite, to_u_scale
-from controller.plant_model import PlantParams, _inverse_mass_bias, _mass_at
+from controller.plant_model import PlantParams, _inverse_mass_bias, _mass_at, _solve
 from controller.rvfl import InputWeightDraw, RVFLNet
 
 Vec2 = tuple[float, float]
@@ -191,20 +191,35 @@ def _internal_loop(s: np.ndarray, y_f: np.ndarray, u_s: np.ndarray, x_a: np.ndar
 
 @kernel("int64(float64[::1], float64[:, ::1], float64[::1], float64[::1], float64, float64, float64, float64[::1], "
         "float64[:, :, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], "
-        "float64, float64, float64, float64, float64, int64, float64[::1], float64[:, ::1])")
+        "float64, float64, float64, float64, float64, int64, boolean, float64[::1], float64, float64, "
+        "float64[:, ::1])")
 def _dhp_step(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: float, phi: float, sigma: float,
               b: np.ndarray, d_a: np.ndarray, c0: np.ndarray, c1: np.ndarray, wa: np.ndarray, wc: np.ndarray,
               joint: np.ndarray, gamma: float, k_a: float, k_c: float, stop_a: float, stop_c: float, l_max: int,
-              u_o: np.ndarray, out: np.ndarray) -> int:
+              has_offset: bool, offset: np.ndarray, factor: float, weight_bound: float, out: np.ndarray) -> int:
     """One DHP step (module docstring) into ``out`` (15, 3), rows ``ROW_*``; ``wa``, ``wc`` are
     updated in place.  ``c``: the controller model's coefficients (M^, Y^_f); ``x``: the rows of
-    :func:`controller.pd.law_inputs`; phi, sigma, b: the supervisory term.  Returns the internal
-    iterations run.  Nothing is checked here: the caller checks finiteness and the weight bound.
-    Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md 2.4, eq. 8)."""
+    :func:`controller.pd.law_inputs`; phi, sigma, b: the supervisory term.
+    Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md 2.4, eq. 8).
+
+    With ``has_offset``, ``offset`` is this step's hand-over offset U_O [-] (controller/handover.py):
+    -h M^-1 U_O is a known part of the predictive model's command, U_O is added to u and U_D, and
+    then ``offset`` is advanced in place (``*= factor``) to the next step's U_O.  (In the kernel
+    rather than in Python: those were ~7 numpy operations and dispatches on 3-vectors per step.)
+
+    Returns the internal iterations run, negated when the caller has to look closer: some value of
+    ``out`` is not finite or a weight norm exceeds ``weight_bound``.  Nothing is raised here; the
+    caller names what went wrong.
+    """
     terms = np.empty((5, 3))                    # rows pd.ROW_E ... pd.ROW_U_D
     law_terms(c, x, lam, kd, h, terms)
     s = terms[pd.ROW_S].copy()
     m_inv_b = _inverse_mass_bias(c, x[0, 1], x[0, 2], x[1, 0], x[1, 1], x[1, 2])
+    m11, m22, m23, m33 = _mass_at(c, x[0, 1], x[0, 2])
+    u_o = np.zeros(3)                           # -h M^-1 U_O, the offset's part of the bracket of (19)
+    if has_offset:
+        mi1, mi2, mi3 = _solve((m11, m22, m23, m33), offset[0], offset[1], offset[2])
+        u_o[0], u_o[1], u_o[2] = -h * mi1, -h * mi2, -h * mi3
     y_f = np.empty(3)
     u_s = np.empty(3)
     active = np.empty(3)
@@ -221,7 +236,6 @@ def _dhp_step(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: 
         known[j] = u_s[j] + u_o[j]
     iterations = _internal_loop(s, y_f, known, x_a, d_a, c0, c1, wa, wc, joint, gamma, k_a, k_c, stop_a, stop_c,
                                 l_max, loop_out)
-    m11, m22, m23, m33 = _mass_at(c, x[0, 1], x[0, 2])
     big_a = to_u_scale(m11, m22, m23, m33, loop_out[0, 0], loop_out[0, 1], loop_out[0, 2], h)
     big_s = to_u_scale(m11, m22, m23, m33, u_s[0], u_s[1], u_s[2], h)
     for j in range(3):
@@ -236,7 +250,19 @@ def _dhp_step(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: 
         out[ROW_NORM_C, j] = loop_out[4, j]
         out[ROW_Y_F, j] = y_f[j]
         out[ROW_ACTOR, j] = loop_out[0, j]
-    return iterations
+        if has_offset:                  # outside the networks, reported in U_D (controller/handover.py)
+            out[ROW_U, j] = out[ROW_U, j] + offset[j]
+            out[ROW_U_D, j] = out[ROW_U_D, j] + offset[j]
+            offset[j] = offset[j] * factor
+    # The caller's checks as one filter: everything finite and every norm within the bound means
+    # they cannot raise.  (A sum of ``out`` as the filter would cost a numpy call per step.)
+    sound = True
+    for r in range(out.shape[0]):
+        for j in range(3):
+            sound = sound and math.isfinite(out[r, j])
+    for j in range(3):
+        sound = sound and out[ROW_NORM_A, j] <= weight_bound and out[ROW_NORM_C, j] <= weight_bound
+    return iterations if sound else -iterations
 
 
 class DHPController(TrackingController):
@@ -326,42 +352,37 @@ class DHPController(TrackingController):
         x = law_inputs(q, qd, ref, h)
         cfg = self.config
         sup = cfg.supervisory
+        h = float(h)
         wa, wc = self._wa.copy(), self._wc.copy()
         out = np.empty((15, 3))
-        offset, u_o = self._offset_terms(x, float(h))
-        iterations = _dhp_step(self.model.coefficient_array, x, self._lambda, self._k_d, float(h), sup.phi,
+        hand_over = self._offset
+        if hand_over is None:
+            offset, factor = _NO_OFFSET, 1.0    # unused (and untouched) without an offset
+        elif hand_over.started:                 # the kernel uses U_O(k) and advances it to U_O(k + 1)
+            offset, factor = hand_over.running()
+        else:                                   # the first tracking step: U_PD + U_D fix U_O(0)
+            terms = np.empty((5, 3))
+            law_terms(self.model.coefficient_array, x, self._lambda, self._k_d, h, terms)
+            offset, factor = hand_over.take(terms[pd.ROW_U_PD] + terms[pd.ROW_U_D], h), 1.0   # take() advanced it
+        iterations = _dhp_step(self.model.coefficient_array, x, self._lambda, self._k_d, h, sup.phi,
                                sup.sigma, self._b, self._da_eff, self._c0, self._c1, wa, wc, self._joint, cfg.gamma,
                                cfg.k_actor, cfg.k_critic, cfg.stop_actor_error, cfg.stop_critic_error, cfg.l_max,
-                               u_o, out)
-        if offset is not None:              # outside the networks, reported in U_D (controller/handover.py)
-            out[ROW_U] += offset
-            out[ROW_U_D] += offset
-        norms = out[ROW_NORM_A:ROW_NORM_C + 1].ravel().tolist()   # actor joints 1-3, then critic joints 1-3
-        if not math.isfinite(out.sum()):
-            require_finite("predicted Y_f", out[ROW_Y_F].tolist())
+                               hand_over is not None, offset, factor, cfg.weight_bound, out)
+        if iterations < 0:                      # something is not finite or beyond the bound: name it
+            iterations = -iterations
+            norms = out[ROW_NORM_A:ROW_NORM_C + 1].ravel().tolist()   # actor joints 1-3, then critic joints 1-3
+            if not math.isfinite(out.sum()):
+                require_finite("predicted Y_f", out[ROW_Y_F].tolist())
+                self._check_weights(norms)
+                require_finite("actor output u_A", out[ROW_ACTOR].tolist())
+                require_finite("u", out[ROW_U].tolist())
             self._check_weights(norms)
-            require_finite("actor output u_A", out[ROW_ACTOR].tolist())
-            require_finite("u", out[ROW_U].tolist())
-        self._check_weights(norms)
         self._wa, self._wc = wa, wc  # commit the learning only once everything is known to be sound
         return ControlOutput(u=out[ROW_U], U_A=out[ROW_U_A], U_PD=out[ROW_U_PD], U_S=out[ROW_U_S],
                              U_D=out[ROW_U_D], e=out[ROW_E], e2=out[ROW_E2], s=out[ROW_S],
                              actor_error=out[ROW_E_A], critic_error=out[ROW_E_C], iterations=iterations,
-                             weight_norms=np.array(norms), supervisory_active=out[ROW_ACTIVE] != 0.0)
-
-    def _offset_terms(self, x: np.ndarray, h: float) -> tuple[np.ndarray | None, np.ndarray]:
-        """This step's hand-over offset U_O [-] (None: none) and -h M^-1 U_O, its part of the
-        bracket of (19) that the predictive model needs."""
-        if self._offset is None:
-            return None, _NO_OFFSET
-        pd_part = np.zeros(3)
-        if not self._offset.started:        # the first tracking step: U_PD + U_D fix U_O(0)
-            terms = np.empty((5, 3))
-            law_terms(self.model.coefficient_array, x, self._lambda, self._k_d, h, terms)
-            pd_part = terms[pd.ROW_U_PD] + terms[pd.ROW_U_D]
-        offset = self._offset.take(pd_part, h)
-        m_inv = plant_model.inverse_mass_times(self.model, x[0], offset)
-        return offset, np.array((-h * m_inv[0], -h * m_inv[1], -h * m_inv[2]))
+                             weight_norms=out[ROW_NORM_A:ROW_NORM_C + 1].ravel(),   # a view: the same floats
+                             supervisory_active=out[ROW_ACTIVE] != 0.0)
 
     def _check_weights(self, norms: list[float]) -> None:
         if max(norms) <= self.config.weight_bound and math.isfinite(sum(norms)):

@@ -61,3 +61,15 @@ class HandOverOffset:
         now = self._value.copy()
         self._value *= self._factor
         return now
+
+    def running(self) -> tuple[np.ndarray, float]:
+        """Once :attr:`started`: U_O of the next step (the array itself) and the per-step factor,
+        for a compiled step that uses the value and then advances it in place (value *= factor),
+        which gives the same floats as :meth:`take` without its two small-array operations.
+
+        Raises:
+            RuntimeError: the first step has not fixed U_O(0) yet (call :meth:`take`).
+        """
+        if self._value is None:
+            raise RuntimeError("the hand-over offset has not started: its first step needs take()")
+        return self._value, self._factor
