@@ -76,16 +76,34 @@ class Segment:
     def __post_init__(self) -> None:
         # q0 and q1 - q0 as arrays, once: sample() runs every control cycle (the same numpy
         # operations as converting the tuples there, so the same floats).
-        object.__setattr__(self, "_q0_array", np.array(self.q0))
-        object.__setattr__(self, "_dq_array", np.subtract(self.q1, self.q0))
+        q0 = np.array(self.q0)
+        dq = np.subtract(self.q1, self.q0)
+        object.__setattr__(self, "_q0_array", q0)
+        object.__setattr__(self, "_dq_array", dq)
+        # A joint move is sampled on Python floats: the products and sums numpy would form
+        # elementwise on these float64 arrays, one by one (three numpy operations on 3-vectors
+        # cost more than the whole quintic).  Other dtypes keep the numpy path.
+        dur = self.t1_s - self.t0_s
+        floats = q0.dtype == np.float64 and dq.dtype == np.float64 and q0.shape == dq.shape == (3,)
+        object.__setattr__(self, "_move_floats",
+                            (tuple(q0.tolist()), tuple(dq.tolist()), dur * dur) if floats else None)
 
     def sample(self, t: float, geometry: Geometry | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if self.kind == "hold":
             return self._q0_array.copy(), np.zeros(3), np.zeros(3)
         dur = self.t1_s - self.t0_s
-        tau = min(1.0, max(0.0, (t - self.t0_s) / dur))
+        # min(1.0, max(0.0, x)) written out (the builtins cost a call each; same result, NaN too).
+        tau = (t - self.t0_s) / dur
+        tau = tau if tau > 0.0 else 0.0
+        tau = tau if tau < 1.0 else 1.0
         s, ds, dds = quintic(tau)
         if self.kind == "move":
+            move = self._move_floats
+            if move is not None:
+                (a1, a2, a3), (d1, d2, d3), dur2 = move
+                v, a = ds / dur, dds / dur2
+                return (np.array((a1 + s * d1, a2 + s * d2, a3 + s * d3)), np.array((v * d1, v * d2, v * d3)),
+                        np.array((a * d1, a * d2, a * d3)))
             dq = self._dq_array
             return self._q0_array + s * dq, (ds / dur) * dq, (dds / (dur * dur)) * dq
         assert geometry is not None and self.c0 is not None and self.c1 is not None
@@ -128,10 +146,20 @@ class Trajectory:
         self.load = tuple(load)
         self.geometry = geometry or Geometry()
         self._starts = [s.t0_s for s in self.segments]
+        self._cache_lookups()
+
+    def _cache_lookups(self) -> None:
+        """What the loop asks every cycle, once: the duration, the load intervals as float pairs,
+        and (for segment_at) whether the starts are sorted, with the last segment found."""
+        self._duration_s = self.segments[-1].t1_s
+        self._load_pairs = tuple((iv.from_s, iv.to_s) for iv in self.load)
+        starts = self._starts
+        self._sorted = bool(np.all(np.diff(np.asarray(starts, dtype=np.float64)) >= 0.0)) if len(starts) > 1 else True
+        self._last: tuple[int, Segment] | None = None
 
     @property
     def duration_s(self) -> float:
-        return self.segments[-1].t1_s
+        return self._duration_s
 
     @property
     def start_q(self) -> np.ndarray:
@@ -143,12 +171,26 @@ class Trajectory:
         return np.array(last.q0 if last.kind == "hold" else last.q1)
 
     def segment_at(self, t: float) -> Segment:
-        i = bisect.bisect_right(self._starts, t) - 1
-        return self.segments[min(max(i, 0), len(self.segments) - 1)]
+        starts = self._starts
+        last = self._last
+        if last is not None and self._sorted:
+            # The loop samples forward in time: mostly the last segment found again, or the next.
+            # For sorted starts, starts[i] <= t < starts[i + 1] is what the bisection finds.
+            i = last[0]
+            if starts[i] <= t and (i + 1 == len(starts) or t < starts[i + 1]):
+                return last[1]
+        i = bisect.bisect_right(starts, t) - 1
+        i = min(max(i, 0), len(self.segments) - 1)
+        seg = self.segments[i]
+        if starts[i] <= t:              # i is then the bisection's own answer, the one cached
+            self._last = (i, seg)
+        return seg
 
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """q_d [rad], q'_d [rad/s], q''_d [rad/s^2] at trajectory time t (clamped to [0, duration])."""
-        t = min(max(t, 0.0), self.duration_s)
+        duration = self._duration_s
+        t = 0.0 if 0.0 > t else t           # min(max(t, 0.0), duration) without the two calls
+        t = duration if duration < t else t
         return self.segment_at(t).sample(t, self.geometry)
 
     def sample_many(self, times_s: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -158,7 +200,10 @@ class Trajectory:
 
     def load_active(self, t: float) -> bool:
         """True while the payload is carried (dp = 1)."""
-        return any(iv.from_s <= t < iv.to_s for iv in self.load)
+        for from_s, to_s in self._load_pairs:
+            if from_s <= t < to_s:
+                return True
+        return False
 
     def __reduce__(self) -> tuple[object, tuple[object, ...]]:
         # Pickled as a few arrays, not one object per segment: the service hands a validated
@@ -236,6 +281,7 @@ def _unpack_trajectory(name: str, kinds: np.ndarray, times: np.ndarray, points: 
     traj.load = tuple(load)
     traj.geometry = geometry
     traj._starts = times[:, 0]  # type: ignore[assignment]   # bisect works on the array
+    traj._cache_lookups()
     return traj
 
 

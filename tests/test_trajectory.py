@@ -339,3 +339,92 @@ def test_the_vectorised_kinematics_validation_uses_match_the_scalar_ones(points)
         assert oki
         np.testing.assert_allclose(qi, expected, rtol=0, atol=1e-12)
         np.testing.assert_allclose(kin.jacobian_many(g, qi[None])[0], kin.jacobian(g, expected), rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------------------ the fast sampling path
+
+def _reference_segment_sample(seg: tr.Segment, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Segment.sample of a hold or joint move written plainly, on numpy arrays throughout."""
+    if seg.kind == "hold":
+        return np.array(seg.q0), np.zeros(3), np.zeros(3)
+    dur = seg.t1_s - seg.t0_s
+    tau = min(1.0, max(0.0, (t - seg.t0_s) / dur))
+    s, ds, dds = tr.quintic(tau)
+    dq = np.subtract(seg.q1, seg.q0)
+    return np.array(seg.q0) + s * dq, (ds / dur) * dq, (dds / (dur * dur)) * dq
+
+
+def _reference_trajectory_sample(traj: tr.Trajectory, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Trajectory.sample by a bisection every time, without any cache."""
+    import bisect
+
+    t = min(max(t, 0.0), traj.segments[-1].t1_s)
+    starts = [s.t0_s for s in traj.segments]
+    i = min(max(bisect.bisect_right(starts, t) - 1, 0), len(starts) - 1)
+    return _reference_segment_sample(traj.segments[i], t)
+
+
+def _same_bits(a: tuple[np.ndarray, ...], b: tuple[np.ndarray, ...]) -> bool:
+    """Equal as float64 bit patterns (so -0.0 differs from 0.0, and a NaN equals the same NaN)."""
+    return all(x.dtype == y.dtype == np.float64 and x.shape == y.shape and x.tobytes() == y.tobytes()
+               for x, y in zip(a, b))
+
+
+joint = st.floats(-3.0, 3.0, allow_nan=False, allow_subnormal=True)
+point = st.tuples(joint, joint, joint)
+
+
+@settings(max_examples=300, deadline=None)
+@given(q0=point, q1=point, t0=st.floats(0.0, 100.0), dur=st.floats(1e-3, 50.0),
+       ts=st.lists(st.floats(-10.0, 200.0) | st.just(math.nan), min_size=1, max_size=20),
+       kind=st.sampled_from(["move", "move", "hold"]))
+def test_segment_sample_equals_the_plain_numpy_formula_bit_for_bit(q0, q1, t0, dur, ts, kind):
+    """The float path of Segment.sample is the numpy formula's arithmetic in the same order."""
+    seg = tr.Segment("s", kind, t0, t0 + dur, q0, q1 if kind == "move" else q0)
+    for t in ts + [t0, t0 + dur, seg.t1_s, math.nextafter(seg.t1_s, -math.inf), math.nextafter(t0, math.inf)]:
+        assert _same_bits(seg.sample(t), _reference_segment_sample(seg, t)), t
+
+
+def test_segment_sample_of_integer_end_points_keeps_the_numpy_path():
+    seg = tr.Segment("ints", "move", 0.0, 2.0, (0, 1, 2), (3, -1, 2))   # type: ignore[arg-type]
+    for t in (0.0, 0.3, 1.0, 2.0):
+        assert _same_bits(seg.sample(t), _reference_segment_sample(seg, t))
+
+
+@settings(max_examples=60, deadline=None)
+@given(steps=st.lists(st.tuples(st.sampled_from(["move", "hold"]), st.floats(1e-3, 3.0), point),
+                      min_size=1, max_size=12),
+       jumps=st.lists(st.floats(-2.0, 40.0) | st.just(math.nan) | st.just(math.inf), max_size=30),
+       dt=st.floats(1e-4, 0.2))
+def test_trajectory_sample_equals_a_fresh_bisection_forwards_backwards_and_pickled(steps, jumps, dt):
+    """segment_at's cache of the last segment and the cached duration and load pairs change no
+    answer: forward sampling (the loop's), random jumps, and the pickled (packed) trajectory."""
+    import pickle
+
+    segs, t, here = [], 0.0, (0.0, 0.4, -0.9)
+    for kind, dur, target in steps:
+        segs.append(tr.Segment("x", kind, t, t + dur, here, target if kind == "move" else here))
+        here = target if kind == "move" else here
+        t += dur
+    load = (tr.LoadInterval(0.25 * t, 0.5 * t), tr.LoadInterval(0.75 * t, t))
+    traj = tr.Trajectory("t", segs, load)
+    packed = pickle.loads(pickle.dumps(traj))
+    forward = [k * dt - 0.5 for k in range(int((t + 1.0) / dt) + 2)][:3000]
+    for when in forward + jumps + [s.t0_s for s in segs] + [s.t1_s for s in segs]:
+        want = _reference_trajectory_sample(traj, when)
+        for one in (traj, packed):
+            assert _same_bits(one.sample(when), want), when
+            assert one.load_active(when) is any(iv.from_s <= when < iv.to_s for iv in load)
+            assert one.duration_s == segs[-1].t1_s
+
+
+def test_segment_at_of_unsorted_starts_is_the_bisection_s_answer():
+    """Starts out of order (no file builds them) get no cache: the bisection decides, as it did."""
+    import bisect
+
+    a, b = (0.0, 0.4, -0.9), (0.1, 0.45, -0.95)
+    segs = [tr.Segment(f"{i}", "move", t0, t0 + 1.0, a, b) for i, t0 in enumerate((0.0, 3.0, 1.0, 2.0))]
+    traj = tr.Trajectory("unsorted", segs)
+    starts = [s.t0_s for s in segs]
+    for t in (0.5, 1.5, 2.5, 3.5, 1.2, 0.1, 3.9):
+        assert traj.segment_at(t) is segs[min(max(bisect.bisect_right(starts, t) - 1, 0), 3)]
