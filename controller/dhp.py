@@ -189,28 +189,51 @@ def _internal_loop(s: np.ndarray, y_f: np.ndarray, u_s: np.ndarray, x_a: np.ndar
  ROW_ACTIVE, ROW_Y_F, ROW_ACTOR) = range(15)
 
 
-@kernel("int64(float64[::1], float64[:, ::1], float64[::1], float64[::1], float64, float64, float64, float64[::1], "
+#: The largest input magnitude the step takes unchecked: 15 values below it cannot sum to an
+#: overflow in any order, so :func:`controller.pd.law_inputs` would pass them.
+_INPUT_BOUND = 1e300
+
+
+@kernel("int64(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], boolean, "
+        "float64[::1], float64[::1], float64, float64, float64, float64[::1], "
         "float64[:, :, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], "
         "float64, float64, float64, float64, float64, int64, boolean, float64[::1], float64, float64, "
         "float64[:, ::1])")
-def _dhp_step(c: np.ndarray, x: np.ndarray, lam: np.ndarray, kd: np.ndarray, h: float, phi: float, sigma: float,
+def _dhp_step(c: np.ndarray, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray,
+              checked: bool, lam: np.ndarray, kd: np.ndarray, h: float, phi: float, sigma: float,
               b: np.ndarray, d_a: np.ndarray, c0: np.ndarray, c1: np.ndarray, wa: np.ndarray, wc: np.ndarray,
               joint: np.ndarray, gamma: float, k_a: float, k_c: float, stop_a: float, stop_c: float, l_max: int,
               has_offset: bool, offset: np.ndarray, factor: float, weight_bound: float, out: np.ndarray) -> int:
     """One DHP step (module docstring) into ``out`` (15, 3), rows ``ROW_*``; ``wa``, ``wc`` are
-    updated in place.  ``c``: the controller model's coefficients (M^, Y^_f); ``x``: the rows of
-    :func:`controller.pd.law_inputs`; phi, sigma, b: the supervisory term.
-    Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md 2.4, eq. 8).
+    updated in place.  ``c``: the controller model's coefficients (M^, Y^_f); q, qd, q_d, qd_d,
+    qdd_d: the step's inputs, the rows of :func:`controller.pd.law_inputs`; phi, sigma, b: the
+    supervisory term.  Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md
+    2.4, eq. 8).
+
+    Unless ``checked`` (law_inputs has passed them), the inputs must be three values each and all
+    of magnitude below :data:`_INPUT_BOUND` (NaN and inf are not), else 0 is returned before
+    anything is written: the caller then lets law_inputs judge them.  (Here rather than in
+    law_inputs: building its (5, 3) array and summing it were two numpy calls per step.)
 
     With ``has_offset``, ``offset`` is this step's hand-over offset U_O [-] (controller/handover.py):
     -h M^-1 U_O is a known part of the predictive model's command, U_O is added to u and U_D, and
     then ``offset`` is advanced in place (``*= factor``) to the next step's U_O.  (In the kernel
     rather than in Python: those were ~7 numpy operations and dispatches on 3-vectors per step.)
 
-    Returns the internal iterations run, negated when the caller has to look closer: some value of
+    Returns the internal iterations run (>= 1), negated when the caller has to look closer: some value of
     ``out`` is not finite or a weight norm exceeds ``weight_bound``.  Nothing is raised here; the
     caller names what went wrong.
     """
+    if q.shape[0] != 3 or qd.shape[0] != 3 or q_d.shape[0] != 3 or qd_d.shape[0] != 3 or qdd_d.shape[0] != 3:
+        return 0
+    x = np.empty((5, 3))
+    for j in range(3):
+        x[0, j], x[1, j], x[2, j], x[3, j], x[4, j] = q[j], qd[j], q_d[j], qd_d[j], qdd_d[j]
+    if not checked:
+        for r in range(5):
+            for j in range(3):
+                if not abs(x[r, j]) < _INPUT_BOUND:
+                    return 0
     terms = np.empty((5, 3))                    # rows pd.ROW_E ... pd.ROW_U_D
     law_terms(c, x, lam, kd, h, terms)
     s = terms[pd.ROW_S].copy()
@@ -349,25 +372,38 @@ class DHPController(TrackingController):
     # ------------------------------------------------------------------ step
 
     def step(self, q: np.ndarray, qd: np.ndarray, ref: Reference, h: float) -> ControlOutput:
-        x = law_inputs(q, qd, ref, h)
         cfg = self.config
         sup = cfg.supervisory
+        c = self.model.coefficient_array
+        hand_over = self._offset
+        first = hand_over is not None and not hand_over.started
+        if first or type(h) is not float or not 0.0 < h < math.inf:
+            # The first tracking step needs the law terms first, and an odd h law_inputs' verdict.
+            x = law_inputs(q, qd, ref, h)
+            inputs, checked = (x[0], x[1], x[2], x[3], x[4]), True
+        else:   # five float64 arrays go to the kernel as they are; it says if law_inputs must judge
+            x, inputs, checked = None, (q, qd, ref.q, ref.qd, ref.qdd), False
         h = float(h)
         wa, wc = self._wa.copy(), self._wc.copy()
         out = np.empty((15, 3))
-        hand_over = self._offset
         if hand_over is None:
             offset, factor = _NO_OFFSET, 1.0    # unused (and untouched) without an offset
-        elif hand_over.started:                 # the kernel uses U_O(k) and advances it to U_O(k + 1)
+        elif not first:                         # the kernel uses U_O(k) and advances it to U_O(k + 1)
             offset, factor = hand_over.running()
         else:                                   # the first tracking step: U_PD + U_D fix U_O(0)
             terms = np.empty((5, 3))
-            law_terms(self.model.coefficient_array, x, self._lambda, self._k_d, h, terms)
+            law_terms(c, x, self._lambda, self._k_d, h, terms)
             offset, factor = hand_over.take(terms[pd.ROW_U_PD] + terms[pd.ROW_U_D], h), 1.0   # take() advanced it
-        iterations = _dhp_step(self.model.coefficient_array, x, self._lambda, self._k_d, h, sup.phi,
-                               sup.sigma, self._b, self._da_eff, self._c0, self._c1, wa, wc, self._joint, cfg.gamma,
-                               cfg.k_actor, cfg.k_critic, cfg.stop_actor_error, cfg.stop_critic_error, cfg.l_max,
-                               hand_over is not None, offset, factor, cfg.weight_bound, out)
+        rest = (self._lambda, self._k_d, h, sup.phi, sup.sigma, self._b, self._da_eff, self._c0, self._c1, wa, wc,
+                self._joint, cfg.gamma, cfg.k_actor, cfg.k_critic, cfg.stop_actor_error, cfg.stop_critic_error,
+                cfg.l_max, hand_over is not None, offset, factor, cfg.weight_bound, out)
+        try:
+            iterations = _dhp_step(c, *inputs, checked, *rest)
+        except TypeError:                       # not float64 arrays (numba has no matching signature)
+            iterations = 0
+        if iterations == 0:                     # law_inputs raises as ever, or passes values the kernel did not
+            x = law_inputs(q, qd, ref, h)
+            iterations = _dhp_step(c, x[0], x[1], x[2], x[3], x[4], True, *rest)
         if iterations < 0:                      # something is not finite or beyond the bound: name it
             iterations = -iterations
             norms = out[ROW_NORM_A:ROW_NORM_C + 1].ravel().tolist()   # actor joints 1-3, then critic joints 1-3

@@ -229,6 +229,46 @@ def test_non_finite_measurement_is_a_typed_error():
         ctrl.step(np.array([0.0, 0.0, math.inf]), np.zeros(3), Reference.hold(np.zeros(3)), H)
 
 
+def _outcome(ctrl: DHPController, q, qd, ref: Reference, h):
+    """What one step gives (every output's bits, or the exception) and the state it leaves."""
+    try:
+        out = ctrl.step(q, qd, ref, h)
+        result = tuple(np.asarray(getattr(out, k)).tobytes() for k in (
+            "u", "U_A", "U_PD", "U_S", "U_D", "e", "e2", "s", "actor_error", "critic_error", "weight_norms",
+            "supervisory_active")) + (out.iterations,)
+    except (ControllerDiverged, ValueError) as exc:
+        result = (type(exc).__name__, str(exc))
+    offset = ctrl._offset
+    return result, ctrl.weight_trace().tobytes(), None if offset is None or not offset.started else \
+        offset.running()[0].tobytes()
+
+
+magnitude = st.one_of(st.floats(-2.0, 2.0), st.floats(-1e308, 1e308), st.sampled_from(
+    [1e300, -1e300, 9.9e299, 1.7e308, -1.7e308, math.inf, -math.inf, math.nan, 0.0, -0.0]))
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning",
+                            "ignore:invalid value encountered:RuntimeWarning")   # law_inputs' sum of huge values
+@settings(max_examples=150, deadline=None)
+@given(values=st.lists(st.tuples(magnitude, magnitude, magnitude), min_size=5, max_size=5),
+       h=st.sampled_from([H, 0.001, 1, 0.0, -H, math.nan, math.inf]), hand_over=st.booleans(), steps=st.integers(1, 3))
+def test_the_kernel_s_input_filter_gives_the_verdicts_and_floats_of_law_inputs(values, h, hand_over, steps):
+    """Five float64 arrays go to the kernel unconverted, which takes them only below 1e300 (no sum
+    of them can overflow); anything else goes through law_inputs first.  Lists (always the
+    law_inputs path) and arrays must give the same outputs, errors and states, huge values too."""
+    ctrls = [DHPController(DHPConfig(), MODEL, 3) for _ in range(2)]
+    for ctrl in ctrls:
+        ctrl.set_weights(np.full((3, 8), 0.01), np.full((3, 8), -0.02))
+        if hand_over:
+            ctrl.hand_over([0.1, -0.2, 0.3], 0.05)
+    for k in range(steps):
+        rows = [np.array(v) * (1.0 if k == steps - 1 else 1e-300) for v in values]   # the last one as drawn
+        fast = _outcome(ctrls[0], rows[0], rows[1], Reference(rows[2], rows[3], rows[4]), h)
+        lists = [r.tolist() for r in rows]
+        plain = _outcome(ctrls[1], lists[0], lists[1], Reference(*lists[2:]), h)
+        assert fast == plain
+
+
 def test_set_weights_rejects_bad_shapes_and_values():
     ctrl = DHPController(DHPConfig(), MODEL, 0)
     with pytest.raises(ValueError, match="shape"):
