@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -198,13 +198,15 @@ _INPUT_BOUND = 1e300
         "float64[::1], float64[::1], float64, float64, float64, float64[::1], "
         "float64[:, :, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], "
         "float64, float64, float64, float64, float64, int64, boolean, float64[::1], float64, float64, "
-        "float64[:, ::1])")
+        "float64[:, ::1], boolean[::1])")
 def _dhp_step(c: np.ndarray, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray,
               checked: bool, lam: np.ndarray, kd: np.ndarray, h: float, phi: float, sigma: float,
               b: np.ndarray, d_a: np.ndarray, c0: np.ndarray, c1: np.ndarray, wa: np.ndarray, wc: np.ndarray,
               joint: np.ndarray, gamma: float, k_a: float, k_c: float, stop_a: float, stop_c: float, l_max: int,
-              has_offset: bool, offset: np.ndarray, factor: float, weight_bound: float, out: np.ndarray) -> int:
-    """One DHP step (module docstring) into ``out`` (15, 3), rows ``ROW_*``; ``wa``, ``wc`` are
+              has_offset: bool, offset: np.ndarray, factor: float, weight_bound: float, out: np.ndarray,
+              active_out: np.ndarray) -> int:
+    """One DHP step (module docstring) into ``out`` (15, 3), rows ``ROW_*``, and I* as booleans into
+    ``active_out`` (3,) (``out[ROW_ACTIVE] != 0.0``, a numpy call saved); ``wa``, ``wc`` are
     updated in place.  ``c``: the controller model's coefficients (M^, Y^_f); q, qd, q_d, qd_d,
     qdd_d: the step's inputs, the rows of :func:`controller.pd.law_inputs`; phi, sigma, b: the
     supervisory term.  Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md
@@ -251,6 +253,7 @@ def _dhp_step(c: np.ndarray, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_
     for j in range(3):
         y_f[j] = h * m_inv_b[j]
         out[ROW_ACTIVE, j] = active[j]
+        active_out[j] = active[j] != 0.0
         x_a[j, 0], x_a[j, 1], x_a[j, 2], x_a[j, 3] = 1.0, s[j], terms[pd.ROW_E, j], terms[pd.ROW_E2, j]
         x_a[j, 4], x_a[j, 5], x_a[j, 6], x_a[j, 7] = x[2, j], x[3, j], x[0, j], x[1, j]
     loop_out = np.empty((5, 3))
@@ -386,6 +389,7 @@ class DHPController(TrackingController):
         h = float(h)
         wa, wc = self._wa.copy(), self._wc.copy()
         out = np.empty((15, 3))
+        active = np.empty(3, dtype=np.bool_)
         if hand_over is None:
             offset, factor = _NO_OFFSET, 1.0    # unused (and untouched) without an offset
         elif not first:                         # the kernel uses U_O(k) and advances it to U_O(k + 1)
@@ -396,7 +400,7 @@ class DHPController(TrackingController):
             offset, factor = hand_over.take(terms[pd.ROW_U_PD] + terms[pd.ROW_U_D], h), 1.0   # take() advanced it
         rest = (self._lambda, self._k_d, h, sup.phi, sup.sigma, self._b, self._da_eff, self._c0, self._c1, wa, wc,
                 self._joint, cfg.gamma, cfg.k_actor, cfg.k_critic, cfg.stop_actor_error, cfg.stop_critic_error,
-                cfg.l_max, hand_over is not None, offset, factor, cfg.weight_bound, out)
+                cfg.l_max, hand_over is not None, offset, factor, cfg.weight_bound, out, active)
         try:
             iterations = _dhp_step(c, *inputs, checked, *rest)
         except TypeError:                       # not float64 arrays (numba has no matching signature)
@@ -414,11 +418,11 @@ class DHPController(TrackingController):
                 require_finite("u", out[ROW_U].tolist())
             self._check_weights(norms)
         self._wa, self._wc = wa, wc  # commit the learning only once everything is known to be sound
-        return ControlOutput(u=out[ROW_U], U_A=out[ROW_U_A], U_PD=out[ROW_U_PD], U_S=out[ROW_U_S],
-                             U_D=out[ROW_U_D], e=out[ROW_E], e2=out[ROW_E2], s=out[ROW_S],
-                             actor_error=out[ROW_E_A], critic_error=out[ROW_E_C], iterations=iterations,
-                             weight_norms=out[ROW_NORM_A:ROW_NORM_C + 1].ravel(),   # a view: the same floats
-                             supervisory_active=out[ROW_ACTIVE] != 0.0)
+        # Positional, in the order _CONTROL_OUTPUT_FIELDS: 13 keywords cost ~1 us more per step here.
+        return ControlOutput(out[ROW_U], out[ROW_U_A], out[ROW_U_PD], out[ROW_U_S], out[ROW_U_D], out[ROW_E],
+                             out[ROW_E2], out[ROW_S], out[ROW_E_A], out[ROW_E_C], iterations,
+                             out[ROW_NORM_A:ROW_NORM_C + 1].ravel(),   # a view: the same floats
+                             active)
 
     def _check_weights(self, norms: list[float]) -> None:
         if max(norms) <= self.config.weight_bound and math.isfinite(sum(norms)):
@@ -433,6 +437,12 @@ class DHPController(TrackingController):
 
 
 _NO_OFFSET = np.zeros(3)
+
+#: The field order DHPController.step relies on when it builds a ControlOutput positionally.
+_CONTROL_OUTPUT_FIELDS = ("u", "U_A", "U_PD", "U_S", "U_D", "e", "e2", "s", "actor_error", "critic_error",
+                          "iterations", "weight_norms", "supervisory_active")
+if tuple(f.name for f in fields(ControlOutput)) != _CONTROL_OUTPUT_FIELDS:
+    raise RuntimeError("ControlOutput's fields changed: update DHPController.step and _CONTROL_OUTPUT_FIELDS")
 
 
 def _first_calls() -> None:
