@@ -30,6 +30,8 @@ CASES = {
     "cli_startup.py": (["--runs", "1"], lambda d: d["import_ratio_cli_over_eager"]),
     "period_tracking.py": (["--period-ms", "10", "--controllers", "pd", "--filter-hz", "50"],
                            lambda d: d["runs"][0]["e_max"]),
+    "controller_side_ab.py": (["--steps", "200", "--rounds", "1", "--against", str(ROOT)],
+                              lambda d: d["cycle"]["ratio"]),
 }
 
 
