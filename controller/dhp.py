@@ -189,28 +189,31 @@ def _internal_loop(s: np.ndarray, y_f: np.ndarray, u_s: np.ndarray, x_a: np.ndar
  ROW_ACTIVE, ROW_Y_F, ROW_ACTOR) = range(15)
 
 
+#: Entries of DHPController's fixed parameter array (numba's dispatch costs per argument, so the
+#: config's scalars travel as one array).
+P_PHI, P_SIGMA, P_GAMMA, P_K_A, P_K_C, P_STOP_A, P_STOP_C, P_WEIGHT_BOUND, P_L_MAX = range(9)
+P_B = 9                             # three entries: supervisory.b
+N_PARAMS = 12
+
 #: The largest input magnitude the step takes unchecked: 15 values below it cannot sum to an
 #: overflow in any order, so :func:`controller.pd.law_inputs` would pass them.
 _INPUT_BOUND = 1e300
 
 
 @kernel("int64(float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], float64[::1], boolean, "
-        "float64[::1], float64[::1], float64, float64, float64, float64[::1], "
-        "float64[:, :, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], float64[:, ::1], "
-        "float64, float64, float64, float64, float64, int64, boolean, float64[::1], float64, float64, "
+        "float64, float64[::1], float64[::1], float64[::1], float64[:, :, ::1], float64[:, :, ::1], "
+        "float64[:, ::1], float64[:, ::1], float64[:, ::1], boolean, float64[::1], float64, "
         "float64[:, ::1], boolean[::1])")
 def _dhp_step(c: np.ndarray, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_d: np.ndarray, qdd_d: np.ndarray,
-              checked: bool, lam: np.ndarray, kd: np.ndarray, h: float, phi: float, sigma: float,
-              b: np.ndarray, d_a: np.ndarray, c0: np.ndarray, c1: np.ndarray, wa: np.ndarray, wc: np.ndarray,
-              joint: np.ndarray, gamma: float, k_a: float, k_c: float, stop_a: float, stop_c: float, l_max: int,
-              has_offset: bool, offset: np.ndarray, factor: float, weight_bound: float, out: np.ndarray,
-              active_out: np.ndarray) -> int:
+              checked: bool, h: float, lam: np.ndarray, kd: np.ndarray, params: np.ndarray, d_a: np.ndarray,
+              c01: np.ndarray, wa: np.ndarray, wc: np.ndarray, joint: np.ndarray,
+              has_offset: bool, offset: np.ndarray, factor: float, out: np.ndarray, active_out: np.ndarray) -> int:
     """One DHP step (module docstring) into ``out`` (15, 3), rows ``ROW_*``, and I* as booleans into
     ``active_out`` (3,) (``out[ROW_ACTIVE] != 0.0``, a numpy call saved); ``wa``, ``wc`` are
     updated in place.  ``c``: the controller model's coefficients (M^, Y^_f); q, qd, q_d, qd_d,
-    qdd_d: the step's inputs, the rows of :func:`controller.pd.law_inputs`; phi, sigma, b: the
-    supervisory term.  Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md
-    2.4, eq. 8).
+    qdd_d: the step's inputs, the rows of :func:`controller.pd.law_inputs`; ``params``: the
+    config's scalars and the supervisory b (``P_*``); ``c01``: the critic's c0 and c1 (2, 3, n).
+    Y^_f = h M^-1 (C q' + F + G) with the controller's model (paper-model.md 2.4, eq. 8).
 
     Unless ``checked`` (law_inputs has passed them), the inputs must be three values each and all
     of magnitude below :data:`_INPUT_BOUND` (NaN and inf are not), else 0 is returned before
@@ -223,9 +226,14 @@ def _dhp_step(c: np.ndarray, q: np.ndarray, qd: np.ndarray, q_d: np.ndarray, qd_
     rather than in Python: those were ~7 numpy operations and dispatches on 3-vectors per step.)
 
     Returns the internal iterations run (>= 1), negated when the caller has to look closer: some value of
-    ``out`` is not finite or a weight norm exceeds ``weight_bound``.  Nothing is raised here; the
+    ``out`` is not finite or a weight norm exceeds the weight bound.  Nothing is raised here; the
     caller names what went wrong.
     """
+    phi, sigma, b = params[P_PHI], params[P_SIGMA], params[P_B:P_B + 3]
+    gamma, k_a, k_c = params[P_GAMMA], params[P_K_A], params[P_K_C]
+    stop_a, stop_c, l_max = params[P_STOP_A], params[P_STOP_C], int(params[P_L_MAX])
+    weight_bound = params[P_WEIGHT_BOUND]
+    c0, c1 = c01[0], c01[1]
     if q.shape[0] != 3 or qd.shape[0] != 3 or q_d.shape[0] != 3 or qd_d.shape[0] != 3 or qdd_d.shape[0] != 3:
         return 0
     x = np.empty((5, 3))
@@ -330,6 +338,12 @@ class DHPController(TrackingController):
         self._b = np.array(config.supervisory.b, dtype=np.float64)
         if self._b.shape != (3,):   # the kernels do not check bounds
             raise ValueError(f"supervisory.b needs three joints' values, got {len(config.supervisory.b)}")
+        sup = config.supervisory
+        self._params = np.empty(N_PARAMS)
+        self._params[:P_B] = (sup.phi, sup.sigma, config.gamma, config.k_actor, config.k_critic,
+                              config.stop_actor_error, config.stop_critic_error, config.weight_bound, config.l_max)
+        self._params[P_B:P_B + 3] = self._b
+        self._c01 = np.ascontiguousarray([self._c0, self._c1])
         self._wa = np.zeros((3, n))
         self._wc = np.zeros((3, n))
 
@@ -375,8 +389,6 @@ class DHPController(TrackingController):
     # ------------------------------------------------------------------ step
 
     def step(self, q: np.ndarray, qd: np.ndarray, ref: Reference, h: float) -> ControlOutput:
-        cfg = self.config
-        sup = cfg.supervisory
         c = self.model.coefficient_array
         hand_over = self._offset
         first = hand_over is not None and not hand_over.started
@@ -398,16 +410,15 @@ class DHPController(TrackingController):
             terms = np.empty((5, 3))
             law_terms(c, x, self._lambda, self._k_d, h, terms)
             offset, factor = hand_over.take(terms[pd.ROW_U_PD] + terms[pd.ROW_U_D], h), 1.0   # take() advanced it
-        rest = (self._lambda, self._k_d, h, sup.phi, sup.sigma, self._b, self._da_eff, self._c0, self._c1, wa, wc,
-                self._joint, cfg.gamma, cfg.k_actor, cfg.k_critic, cfg.stop_actor_error, cfg.stop_critic_error,
-                cfg.l_max, hand_over is not None, offset, factor, cfg.weight_bound, out, active)
+        rest = (self._lambda, self._k_d, self._params, self._da_eff, self._c01, wa, wc, self._joint,
+                hand_over is not None, offset, factor, out, active)
         try:
-            iterations = _dhp_step(c, *inputs, checked, *rest)
+            iterations = _dhp_step(c, *inputs, checked, h, *rest)
         except TypeError:                       # not float64 arrays (numba has no matching signature)
             iterations = 0
         if iterations == 0:                     # law_inputs raises as ever, or passes values the kernel did not
             x = law_inputs(q, qd, ref, h)
-            iterations = _dhp_step(c, x[0], x[1], x[2], x[3], x[4], True, *rest)
+            iterations = _dhp_step(c, x[0], x[1], x[2], x[3], x[4], True, h, *rest)
         if iterations < 0:                      # something is not finite or beyond the bound: name it
             iterations = -iterations
             norms = out[ROW_NORM_A:ROW_NORM_C + 1].ravel().tolist()   # actor joints 1-3, then critic joints 1-3
