@@ -392,12 +392,13 @@ class DHPController(TrackingController):
         c = self.model.coefficient_array
         hand_over = self._offset
         first = hand_over is not None and not hand_over.started
+        x: np.ndarray | None = None
         if first or type(h) is not float or not 0.0 < h < math.inf:
             # The first tracking step needs the law terms first, and an odd h law_inputs' verdict.
             x = law_inputs(q, qd, ref, h)
             inputs, checked = (x[0], x[1], x[2], x[3], x[4]), True
         else:   # five float64 arrays go to the kernel as they are; it says if law_inputs must judge
-            x, inputs, checked = None, (q, qd, ref.q, ref.qd, ref.qdd), False
+            inputs, checked = (q, qd, ref.q, ref.qd, ref.qdd), False
         h = float(h)
         wa, wc = self._wa.copy(), self._wc.copy()
         out = np.empty((15, 3))
@@ -407,6 +408,7 @@ class DHPController(TrackingController):
         elif not first:                         # the kernel uses U_O(k) and advances it to U_O(k + 1)
             offset, factor = hand_over.running()
         else:                                   # the first tracking step: U_PD + U_D fix U_O(0)
+            assert x is not None                # law_inputs ran above
             terms = np.empty((5, 3))
             law_terms(c, x, self._lambda, self._k_d, h, terms)
             offset, factor = hand_over.take(terms[pd.ROW_U_PD] + terms[pd.ROW_U_D], h), 1.0   # take() advanced it
