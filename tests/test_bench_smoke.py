@@ -32,6 +32,8 @@ CASES = {
                          lambda d: d["this"]["us_per_cycle"]["ControlLoop._cycle_body"]),
     "period_tracking.py": (["--period-ms", "10", "--controllers", "pd", "--filter-hz", "50"],
                            lambda d: d["runs"][0]["e_max"]),
+    "controller_side_ab.py": (["--steps", "200", "--rounds", "1", "--against", str(ROOT)],
+                              lambda d: d["cycle"]["ratio"]),
 }
 
 
@@ -54,6 +56,22 @@ def test_loop_sections_refuses_a_directory_that_is_not_a_checkout(tmp_path: Path
     proc = subprocess.run([sys.executable, str(ROOT / "bench" / "loop_sections.py"), "--against", str(tmp_path)],
                           cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "not a checkout of this project" in proc.stderr
+
+
+def test_controller_side_ab_refuses_a_directory_that_is_not_a_checkout(tmp_path: Path) -> None:
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "controller_side_ab.py"), "--against", str(tmp_path)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "not a checkout of this project" in proc.stderr
+
+
+def test_controller_side_ab_alone_measures_this_tree() -> None:
+    """Without --against: this tree's per-call medians, every section timed, no ratio."""
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "controller_side_ab.py"), "--steps", "200"],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    figures = json.loads(proc.stdout)["per_call_p50_us"]
+    assert set(figures) == {"duration_s", "load_active", "sample", "dhp_step", "cycle"}
+    assert all(v > 0 for v in figures.values()) and figures["cycle"] >= figures["dhp_step"]
 
 
 @pytest.mark.parametrize("script", sorted(CASES))
