@@ -3,7 +3,8 @@
 Python's ``threading.Thread(name=...)`` names a thread for Python only (3.11 does not pass it to
 the kernel): every thread showed as "scorbotd".  :func:`name_os_thread` sets the calling
 thread's kernel name (``prctl(PR_SET_NAME)``, at most 15 bytes), best effort.  The main thread
-keeps the process's name "scorbotd" (``pidof scorbotd`` reads it); it runs the control loop.
+keeps the process's name "scorbotd" (``pidof scorbotd`` reads it) in the server process; the loop
+process names itself "scorbotd-loop".
 """
 from __future__ import annotations
 
