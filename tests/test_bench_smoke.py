@@ -22,7 +22,8 @@ CASES = {
     "driver_rtt.py": (["--cycles", "2000"], lambda d: d["drivers"]["loopback"]),
     "loop_realtime.py": (["--seconds", "0.3", "--scheduler", "default", "--spin-us", "0", "--repeats", "1",
                           "--period-ms", "10"],      # 100 Hz: the smoke run is about the bench, not 1 kHz
-                         lambda d: d["default"]["miss_rate_pp_over_bare"]),
+                         lambda d: (d["default"]["miss_rate_pp_over_bare"],
+                                    d["default"]["miss_rate_pp_over_bare_by_repeat"][0])),
     "driver_soak.py": (["--seconds", "0.4", "--block", "0.2"], lambda d: d["settings"]["new"]["miss_span_s"]),
     "sweep_throughput.py": (["--points", "1", "--workers", "1"],
                             lambda d: d["ratio"]),
