@@ -338,6 +338,11 @@ class DHPController(TrackingController):
         self._b = np.array(config.supervisory.b, dtype=np.float64)
         if self._b.shape != (3,):   # the kernels do not check bounds
             raise ValueError(f"supervisory.b needs three joints' values, got {len(config.supervisory.b)}")
+        if config.l_max < 1:
+            # The step's kernel reports the iterations run (>= 1), negated for an unsound step, and 0
+            # for inputs it did not take: with no iteration at all, 0 would mean both.  (The schema
+            # refuses it too; a DHPConfig built in code does not pass through the schema.)
+            raise ValueError(f"l_max must be at least 1 internal-loop iteration, got {config.l_max}")
         sup = config.supervisory
         self._params = np.empty(N_PARAMS)
         self._params[:P_B] = (sup.phi, sup.sigma, config.gamma, config.k_actor, config.k_critic,

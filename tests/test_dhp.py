@@ -279,6 +279,14 @@ def test_set_weights_rejects_bad_shapes_and_values():
         ctrl.set_weights(np.full((3, 8), 100.0), np.zeros((3, 8)))
 
 
+def test_a_config_built_in_code_without_internal_iterations_is_refused():
+    """The schema refuses l_max = 0; a DHPConfig built in code must be refused too: with no
+    iteration the step's kernel would report an unsound step as 0, "inputs not taken", run a
+    second time (advancing a hand-over offset twice) and skip the divergence checks."""
+    with pytest.raises(ValueError, match="l_max must be at least 1"):
+        DHPController(DHPConfig(l_max=0), MODEL, 0)
+
+
 def test_shipped_yaml_builds_and_equals_the_documented_defaults():
     assert build(DHPConfig, read_yaml(shipped("controllers/dhp.yaml"))) == DHPConfig()
 
