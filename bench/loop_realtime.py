@@ -27,8 +27,10 @@ locked memory, as the real-arm deployments ask with ``loop.realtime_priority`` a
 ``loop.lock_memory``; skipped with a note where it is not granted).  Every run has the loop's
 timer slack (``loop.timer_slack_ns``), the bare loop the same.  Per scheduler,
 ``miss_rate_pp_over_bare`` and ``spin_miss_rate_pp_over_bare``: the control loop's miss rate
-minus the bare sleep loop's [percentage points], the target being <= 0.2, and the same per repeat
-(``..._by_repeat``, each against the bare loop's repeat of the same minutes).  Misses come in
+minus the bare sleep loop's [percentage points], the target being <= 0.2, and the same per repeat,
+each against the bare loop that ran just before it with the same wait: ``miss_rate_pp_over_bare_by_repeat``
+and ``spin_miss_rate_pp_over_bare_spin_by_repeat`` (the spinning loop against the bare spinning loop:
+the summed spin figure is against the bare *sleep* loop, which ran in other minutes).  Misses come in
 bursts (one VM stall late by a few ms misses several deadlines in a row, in either loop), so
 a figure from 10 s moves by a few tenths of a point between runs: quote a longer run
 (``--seconds 30 --repeats 6``) and the spread of its repeats.  Each comparison
@@ -165,10 +167,11 @@ def scheduler_runs(period: float, seconds: float, controller: str, spin: float, 
         floor = out["bare_sleep_loop"]["miss_rate"]
         key = "spin_miss_rate_pp_over_bare" if suffix else "miss_rate_pp_over_bare"
         out[key] = 100.0 * (c["miss_rate"] - floor)
-        # Each repeat against the bare sleep loop's repeat of the same minutes: the spread says how
-        # much of the figure is the host (misses come in bursts, one VM stall late by a few ms).
-        out[f"{key}_by_repeat"] = [100.0 * (cr["miss_rate"] - br["miss_rate"])
-                                   for cr, br in zip(c["repeats"], out["bare_sleep_loop"]["repeats"])]
+        # Each repeat against the bare loop that ran just before it, with the same wait (the same
+        # minutes): the spread says how much of the figure is the host (misses come in bursts,
+        # one VM stall late by a few ms).
+        out[f"{key}_spin_by_repeat" if suffix else f"{key}_by_repeat"] = [
+            100.0 * (cr["miss_rate"] - br["miss_rate"]) for cr, br in zip(c["repeats"], b["repeats"])]
     if spin > 0:
         out["spin_s"] = spin
     return out
