@@ -13,7 +13,7 @@ from controller.arm import ArmConfig
 from controller.factory import ControllersConfig
 from daemon.clock import RealClock, SimClock
 from daemon.loop import ControlLoop, LoopConfig
-from daemon.operator import OperatorRequest
+from daemon.operator import OperatorRequest, StatusSnapshot
 from daemon.safety import SafetyConfig, State
 from daemon.velocity import VelocityEstimator
 from drivers.loopback import LoopbackDriver
@@ -365,6 +365,79 @@ def test_at_a_1_ms_period_the_status_is_published_every_10_ms_and_any_change_at_
             assert fut.result().ok and snap.state == state and snap.cycle == rig.loop.cycle_count
     finally:
         rig.close()
+
+
+def _operator_view(snap: StatusSnapshot) -> tuple:
+    """What an operator or a waiting command acts on: the state, the faults, homing, the run and
+    its end.  (Not the result's indices: the telemetry writer thread adds them when it is done.)"""
+    return (snap.state, tuple((f.kind, f.cycle) for f in snap.faults), tuple(snap.homed),
+            snap.run.trajectory if snap.run else None,
+            snap.last_result.end_reason if snap.last_result else None, snap.commission)
+
+
+def test_at_1_khz_every_change_an_operator_acts_on_is_published_in_the_cycle_it_happens():
+    """Two rigs in lockstep on the same deterministic scenario, one publishing every tenth quiet
+    cycle (the default interval at 1 kHz), one every cycle: after every cycle their statuses
+    agree on the state, the faults (a second one latched while already in FAULT too), the homed
+    flags (set by a calibration, lost by a fault), the run and how it ended; and the result's
+    indices are published in the first cycle after the writer has them.  (Each of these fails
+    when its term is taken out of ``_publish_when_due``'s key.)"""
+    rigs = [DaemonRig(absolute=False, loop=LoopConfig(gc_freeze=False, period_s=0.001, status_interval_s=s))
+            for s in (0.01, 0.0)]
+    throttled, every = rigs
+    assert throttled.loop._publish_every == 10 and every.loop._publish_every == 1
+    compared = 0
+
+    def lockstep(n: int = 1, action=None) -> list:
+        nonlocal compared
+        results = [action(r) if action else None for r in rigs]
+        for _ in range(n):
+            for r in rigs:
+                r.loop.run_cycle()
+            assert _operator_view(throttled.loop.status()) == _operator_view(every.loop.status()), \
+                f"cycle {throttled.loop.cycle_count}"
+            compared += 1
+        return results
+
+    try:
+        lockstep(5)
+
+        def calibrate(r: DaemonRig) -> None:        # what a homing leaves, in one step
+            r.loop.measurement.offset = [float(q) for q in r.sim.q_true]
+            r.loop.measurement.homed = [True, True, True]
+        lockstep(3, calibrate)
+        assert throttled.loop.status().homed == (True, True, True)
+        starts = lockstep(3, lambda r: r.loop.submit(OperatorRequest("start", source="test")))
+        assert all(f.done() and f.result().ok for f in starts)
+        lockstep(7)
+        runs = lockstep(1, lambda r: r.loop.submit(OperatorRequest("run", trajectory=short_move(r),
+                                                                   controller="pd", source="test")))
+        for _ in range(8000):
+            lockstep()
+            if throttled.loop.status().last_result is not None:
+                break
+        assert all(f.result().ok for f in runs)
+        assert throttled.loop.status().last_result.end_reason == "finished"
+        lockstep(7)
+        # The result's indices come from the telemetry writer's thread, at a moment of its own;
+        # once they are there, the next cycle publishes them, quiet as it is.
+        assert all(r.loop._writer.drain(30.0) for r in rigs)
+        lockstep()
+        assert [bool(r.loop.status().last_result.indices) for r in rigs] == [True, True]
+        lockstep(3, lambda r: r.sim.faults.force_switch(3, True))   # a home switch where it cannot be
+        lockstep(20)
+        assert throttled.state is State.FAULT and not all(throttled.loop.status().homed)
+        lockstep(3, lambda r: r.loop.latch_fault("server_lost", "test: a second fault while in FAULT"))
+        lockstep(7)
+        assert len(throttled.loop.status().faults) >= 2
+        lockstep(3, lambda r: r.sim.faults.force_switch(3, None))
+        resets = lockstep(5, lambda r: r.loop.submit(OperatorRequest("reset", source="test")))
+        assert all(f.done() for f in resets)
+        lockstep(15)
+        assert compared > 2000
+    finally:
+        for r in rigs:
+            r.close()
 
 
 @pytest.mark.parametrize("period_s, interval_s", [(0.01, 0.01), (0.001, 0.0), (0.002, 0.002), (0.02, 0.01)])
