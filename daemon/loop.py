@@ -95,6 +95,13 @@ class LoopConfig:
                                         doc="actuator delay [cycles] every law compensates by predicting the state "
                                             "(controller/delay_compensation.py); 0: none")
 
+    @property
+    def status_every_cycles(self) -> int:
+        """Every how many cycles a quiet status is published (>= 1): ceil(status_interval_s /
+        period_s); a change is published at once.  The operator server paces status polling to
+        ``period_s * status_every_cycles``, so that it asks as often as there is news."""
+        return max(1, math.ceil(self.status_interval_s / self.period_s - 1e-9))
+
 
 class ControlLoop:
     """The daemon's control loop.  See the module docstring; the API is docs/architecture.md's.
@@ -132,7 +139,7 @@ class ControlLoop:
         self.config, self.safety, self.clock = loop, safety, clock
         self.h = loop.period_s
         # Every how many cycles the status is published when nothing changes (_publish_when_due).
-        self._publish_every = max(1, math.ceil(loop.status_interval_s / self.h - 1e-9))
+        self._publish_every = loop.status_every_cycles
         self._published_key: tuple[Any, ...] | None = None
         self._published_cycle = 0
         self.config_snapshot = config_snapshot if config_snapshot is not None else {

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given, strategies as st
 
 from support.daemon_rig import DaemonRig, short_move
 
@@ -448,3 +449,14 @@ def test_the_status_is_published_every_cycle_at_periods_no_shorter_than_the_inte
         assert seen == list(range(seen[0], seen[0] + 10)) and seen[-1] == rig.loop.cycle_count
     finally:
         rig.close()
+
+
+@given(period_s=st.floats(0.0002, 0.1), interval_s=st.floats(0.0, 1.0))
+def test_a_quiet_status_is_published_at_the_first_cycle_the_interval_allows(period_s, interval_s):
+    """``status_every_cycles`` cycles span the interval and one fewer would not (up to the float
+    error of the ratio), so a quiet status is never older than the interval plus a period; the
+    server paces status polling to the same span (daemon/service.py)."""
+    n = LoopConfig(period_s=period_s, status_interval_s=interval_s).status_every_cycles
+    assert n >= 1
+    assert n * period_s >= interval_s * (1 - 1e-9)
+    assert n == 1 or (n - 1) * period_s < interval_s

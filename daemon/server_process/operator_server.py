@@ -87,7 +87,8 @@ class CommandHandler:
     (a client could otherwise make the daemon read any file it can, FIFOs and devices included).
     A command the loop does not take within ``reply_timeout_s`` is cancelled (it never runs
     later) and gets an ``internal`` reply saying so; the daemon keeps serving.  ``status_period_s``
-    (the loop period) paces a client that polls status faster than the loop publishes it.
+    (how often the loop publishes a quiet status: the period, or a few periods at periods under
+    ``loop.status_interval_s``) paces a client that polls status faster than the loop publishes it.
     ``telemetry`` (the writer) adds the status's ``telemetry`` health and completes its
     ``last_result`` with the writer's final result (daemon/run_outcome.py).  ``loop_config``
     adds the status's ``realtime``: the real-time settings the loop process asked for and the
