@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from support.daemon_rig import DaemonRig, short_move, with_homing
+from support.daemon_rig import DaemonRig, calibrate_by_hand, short_move, with_homing
 
 from controller.arm import ArmConfig
 from daemon.safety import State
@@ -71,16 +71,10 @@ def test_a_switch_closed_at_the_start_is_left_first():
         rig.close()
 
 
-def _calibrated_by_hand(rig: DaemonRig, drift_rad: tuple = (0.0, 0.0, 0.0)) -> None:
-    """Calibrate the incremental rig as a homing would, with a zero that drifted by ``drift_rad``."""
-    rig.loop.measurement.offset = [float(q) + d for q, d in zip(rig.sim.q_true, drift_rad)]
-    rig.loop.measurement.homed = [True, True, True]
-
-
 def test_re_homing_a_joint_whose_zero_drifted_does_not_fault_on_the_old_zero():
     rig = _homed_rig()
     try:
-        _calibrated_by_hand(rig, (0.0, 0.2, 0.0))       # the shoulder's switch reads 0.2 rad off
+        calibrate_by_hand(rig, (0.0, 0.2, 0.0))       # the shoulder's switch reads 0.2 rad off
         assert rig.request("start").ok and rig.request("home").ok
         assert rig.loop.status().homed == (False, False, False)
         rig.run_until(lambda: rig.state is not State.HOMING, 6000)
@@ -93,7 +87,7 @@ def test_re_homing_a_joint_whose_zero_drifted_does_not_fault_on_the_old_zero():
 def test_reset_after_a_home_switch_fault_waits_for_a_consistent_switch():
     rig = _homed_rig()
     try:
-        _calibrated_by_hand(rig)
+        calibrate_by_hand(rig)
         assert rig.request("start").ok
         rig.sim.faults.force_switch(3, True)
         rig.cycles(1)
@@ -111,7 +105,7 @@ def test_reset_after_a_home_switch_fault_waits_for_a_consistent_switch():
 def test_reset_after_a_hard_limit_fault_waits_until_the_joint_is_back_in_its_span():
     rig = _homed_rig()
     try:
-        _calibrated_by_hand(rig, (3.5, 0.0, 0.0))      # reads 3.5 rad beyond where the base is
+        calibrate_by_hand(rig, (3.5, 0.0, 0.0))      # reads 3.5 rad beyond where the base is
         rig.cycles(1)
         assert rig.state is State.FAULT and rig.loop.status().faults[0].kind == "hard_limit"
         assert rig.loop.status().homed[0] is False

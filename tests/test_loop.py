@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, strategies as st
 
-from support.daemon_rig import DaemonRig, short_move
+from support.daemon_rig import DaemonRig, calibrate_by_hand, short_move
 
 from controller.arm import ArmConfig
 from controller.factory import ControllersConfig
@@ -402,11 +402,7 @@ def test_at_1_khz_every_change_an_operator_acts_on_is_published_in_the_cycle_it_
 
     try:
         lockstep(5)
-
-        def calibrate(r: DaemonRig) -> None:        # what a homing leaves, in one step
-            r.loop.measurement.offset = [float(q) for q in r.sim.q_true]
-            r.loop.measurement.homed = [True, True, True]
-        lockstep(3, calibrate)
+        lockstep(3, calibrate_by_hand)             # what a homing leaves, in one step
         assert throttled.loop.status().homed == (True, True, True)
         starts = lockstep(3, lambda r: r.loop.submit(OperatorRequest("start", source="test")))
         assert all(f.done() and f.result().ok for f in starts)

@@ -88,6 +88,12 @@ def short_move(rig: DaemonRig, delta: tuple = (0.2, 0.15, -0.15), name: str = "s
     return t
 
 
+def calibrate_by_hand(rig: DaemonRig, drift_rad: tuple = (0.0, 0.0, 0.0)) -> None:
+    """Calibrate the incremental rig as a homing would, with a zero that drifted by ``drift_rad``."""
+    rig.loop.measurement.offset = [float(q) + d for q, d in zip(rig.sim.q_true, drift_rad)]
+    rig.loop.measurement.homed = [True, True, True]
+
+
 def with_homing(arm: ArmConfig, **changes: Any) -> ArmConfig:
     """The arm config with some homing settings changed."""
     return dataclasses.replace(arm, homing=dataclasses.replace(arm.homing, **changes))
