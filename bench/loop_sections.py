@@ -28,7 +28,6 @@ import json
 import os
 import signal
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -114,30 +113,19 @@ def measure(tree: Path, period_s: float, seconds: float, controller: str, fifo: 
     from operator_load import status, timing_daemon_args, wait_tracking
 
     from config.files import read_yaml, shipped
-    from daemon.cli import Client, DaemonUnreachable
+    from daemon.cli import Client
+    from daemon.demo import start_daemon
 
     work.mkdir(parents=True, exist_ok=True)
     window = max(16, int(round(seconds / period_s)))
     sections_file = work / "sections.jsonl"
     sections_file.unlink(missing_ok=True)
-    sock = work / "scorbotd.sock"
-    args = ["--socket", str(sock), "--run-dir", str(work / "runs"),
-            *timing_daemon_args(period_s, window, fifo, {"loop.spin_wait_s": repr(spin_s)})]
-    env = {k: v for k, v in os.environ.items() if not k.startswith(("SCORBOT_", "NOTIFY_", "WATCHDOG_"))}
-    with (work / "scorbotd.log").open("wb") as log:
-        proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--child", str(sections_file),
-                                 str(window), "--", *args], cwd=tree, env=env, stdout=subprocess.DEVNULL, stderr=log)
+    # scorbotd of ``tree``, started through this file's --child (which wraps the sections first).
+    child = [sys.executable, str(Path(__file__).resolve()), "--child", str(sections_file), str(window), "--"]
+    proc, sock = start_daemon(work, work / "scorbotd.log",
+                              *timing_daemon_args(period_s, window, fifo, {"loop.spin_wait_s": repr(spin_s)}),
+                              command=child, cwd=tree)
     try:
-        deadline = time.monotonic() + 60.0
-        while True:
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"scorbotd of {tree} did not come up; see {work / 'scorbotd.log'}")
-            try:
-                with Client(sock, timeout_s=5.0) as c:
-                    if c.request("ping").ok:
-                        break
-            except DaemonUnreachable:
-                time.sleep(0.1)
         with Client(sock, timeout_s=30.0) as c:
             if not c.request("start").ok:
                 raise RuntimeError("start was refused")

@@ -35,13 +35,22 @@ def say(text: str) -> None:
     print(f"[demo] {text}", flush=True)
 
 
-def start_daemon(workdir: Path, controller_log: Path, *extra_args: str) -> tuple[subprocess.Popen, Path]:
-    """A scorbotd subprocess on the loopback deployment; returns once it answers ping."""
+def start_daemon(workdir: Path, controller_log: Path, *extra_args: str, command: Sequence[str] | None = None,
+                 cwd: Path = ROOT) -> tuple[subprocess.Popen, Path]:
+    """A scorbotd subprocess on the loopback deployment; returns once it answers ping.
+
+    ``command`` replaces ``python -m daemon.service`` (a bench that wraps the service, e.g.
+    bench/loop_sections.py), run in ``cwd`` (another checkout's tree); the socket, run directory
+    and ``extra_args`` follow it.
+
+    Raises:
+        DemoFailed: the daemon exited at start, or did not answer within 60 s.
+    """
     sock = workdir / "scorbotd.sock"
-    args = [sys.executable, "-m", "daemon.service", "--socket", str(sock), "--run-dir", str(workdir / "runs"),
-            *extra_args]
+    args = [*(command or (sys.executable, "-m", "daemon.service")), "--socket", str(sock),
+            "--run-dir", str(workdir / "runs"), *extra_args]
     env = {k: v for k, v in os.environ.items() if not k.startswith(("SCORBOT_", "NOTIFY_", "WATCHDOG_"))}
-    proc = subprocess.Popen(args, cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=controller_log.open("wb"))
+    proc = subprocess.Popen(args, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=controller_log.open("wb"))
     deadline = time.monotonic() + 60.0
     while time.monotonic() < deadline:
         if proc.poll() is not None:
