@@ -254,7 +254,8 @@ class Service:
         drain = TelemetryDrain(endpoint.telemetry.ring, writer, loop.sessions.header)
         proxy = LoopProxy(server_end, status_reader, drain, loop, pid, svc.reply_timeout_s)
         handler = CommandHandler(proxy, arm=cfg.arm, run_root=run_dir, reply_timeout_s=svc.reply_timeout_s,
-                                 status_period_s=cfg.loop.period_s * cfg.loop.status_every_cycles, telemetry=writer, loop_config=cfg.loop)
+                                 status_period_s=cfg.loop.period_s * cfg.loop.status_every_cycles,
+                                 telemetry=writer, loop_config=cfg.loop)
         self._install_signals(proxy)
         why = proxy.wait_hello()
         if why is not None:
