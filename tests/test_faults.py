@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from support.daemon_rig import DaemonRig, short_move
+from support.daemon_rig import DaemonRig, calibrate_by_hand, short_move
 
 from controller import plant_model
 from daemon.cli_format import format_status
@@ -333,10 +333,8 @@ def test_overruns_brake_in_the_cycle_they_are_detected_and_stay_one_category1_st
 
 def _incremental_calibrated_rig(**kw) -> DaemonRig:
     """Incremental encoders (counters at 0 at power-up), calibrated as homing would leave them."""
-    from test_homing import _calibrated_by_hand
-
     rig = DaemonRig(absolute=False, **kw)
-    _calibrated_by_hand(rig)
+    calibrate_by_hand(rig)
     return rig
 
 
