@@ -42,6 +42,11 @@ class ConfigError(ValueError):
         where = f"{source}:{line}" if line else source
         super().__init__(f"{where}: {key or '<top>'} = {shown_value(value)}: {allowed}")
 
+    def __reduce__(self) -> tuple:
+        # Pickle by the constructor's arguments: the default (type, self.args) would call
+        # ConfigError(message), and a process pool's parent then dies unpickling a worker's error.
+        return type(self), (self.source, self.key, self.value, self.allowed, self.line), self.__dict__
+
     def with_source(self, source: str, key: str | None = None, line: int | None = None) -> "ConfigError":
         """The same error told about another origin (an option, a variable, a file and line)."""
         return ConfigError(source, self.key if key is None else key, self.value, self.allowed, line)
@@ -66,6 +71,9 @@ class FieldValueError(ValueError):
     def __init__(self, name: str, value: Any, allowed: str) -> None:
         super().__init__(allowed)
         self.name, self.value, self.allowed = name, value, allowed
+
+    def __reduce__(self) -> tuple:   # pickle by the constructor's arguments, as ConfigError
+        return type(self), (self.name, self.value, self.allowed), self.__dict__
 
 
 def spec(default: Any = _MISSING, *, ge: float | None = None, gt: float | None = None,

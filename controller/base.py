@@ -38,6 +38,9 @@ class ControllerDiverged(ControllerError):
         extra = f" (bound {bound:g})" if bound is not None else ""
         super().__init__(f"controller diverged: {quantity} = {value:g}{extra}")
 
+    def __reduce__(self) -> tuple:   # pickle by the constructor's arguments (a worker's error crosses processes)
+        return type(self), (self.quantity, self.value, self.bound), self.__dict__
+
 
 @dataclass(frozen=True)
 class Reference:

@@ -42,6 +42,9 @@ class TrajectoryLimitError(ValueError):
         super().__init__(f"segment '{segment}', {who}, t = {time_s:.3f} s: {quantity} = {value:.4g} "
                          f"breaks the limit {limit}")
 
+    def __reduce__(self) -> tuple:   # pickle by the constructor's arguments (a worker's error crosses processes)
+        return type(self), (self.segment, self.joint, self.time_s, self.quantity, self.value, self.limit), self.__dict__
+
 
 # --------------------------------------------------------------------------- time scaling
 

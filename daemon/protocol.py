@@ -59,6 +59,9 @@ class ProtocolError(ValueError):
         super().__init__(message)
         self.code, self.message, self.request_id = code, message, request_id
 
+    def __reduce__(self) -> tuple:   # pickle by the constructor's arguments (a worker's error crosses processes)
+        return type(self), (self.code, self.message, self.request_id), self.__dict__
+
 
 @dataclass(frozen=True)
 class Request:

@@ -73,6 +73,9 @@ class BoxError(DriverIOError):
         super().__init__(f"{port}: the box refused {request.TYPE.name} with ERROR {code} "
                          f"({wire.error_meaning(code)})")
 
+    def __reduce__(self) -> tuple:   # pickle by the constructor's arguments (a worker's error crosses processes)
+        return type(self), (self.port, self.request, self.code), self.__dict__
+
 
 class ProtocolMismatch(DriverIOError):
     """The device is not a serial box of protocol 1 with 3 axes (or not the required firmware)."""
