@@ -28,34 +28,45 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
-import yaml  # noqa: E402
 
 SETTINGS = ("nominal", "realism", "h1", "rigid-body")
 INDICES = ("e_max", "e_rmse", "s_max", "s_rmse")
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``0-9`` or ``0,3,5``."""
-    if "-" in text:
-        lo, hi = text.split("-", 1)
-        return list(range(int(lo), int(hi) + 1))
-    return [int(v) for v in text.split(",")]
+    """``0-9`` or ``0,3,5``.  Raises argparse.ArgumentTypeError naming the text otherwise."""
+    try:
+        if "-" in text:
+            lo, hi = text.split("-", 1)
+            seeds = list(range(int(lo), int(hi) + 1))
+        else:
+            seeds = [int(v) for v in text.split(",")]
+    except ValueError:
+        seeds = []
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a range such as 0-9 or a list such as 0,3,5 "
+                                         "of seeds >= 0")
+    return seeds
 
 
 def controllers_with(overrides: list[str]) -> Any:
-    """The shipped controllers' settings with ``KEY=VALUE`` overrides merged in."""
-    from config.loader import load_service_config
-    from config.schema import build, to_plain
+    """The shipped controllers' settings with ``KEY=VALUE`` overrides merged in.
+
+    Raises:
+        ConfigError: an item that is not KEY=VALUE, or a key or value the controllers' schema
+            refuses (the message names the key, the value and what is allowed).
+    """
+    from config.loader import load_service_config, parse_set_option
+    from config.schema import build, merge, to_plain
     from controller.factory import ControllersConfig
 
     plain = to_plain(load_service_config(None).controllers)
     for item in overrides:
-        key, _, value = item.partition("=")
-        node = plain
-        *path, last = key.split(".")
-        for part in path:
-            node = node[part]
-        node[last] = yaml.safe_load(value)
+        override = parse_set_option(item)
+        nested: Any = override.value
+        for part in reversed(override.key.split(".")):
+            nested = {part: nested}
+        plain = merge(plain, nested)      # an unknown key at any depth is then named by build()
     return build(ControllersConfig, plain, source="--set")
 
 
@@ -137,8 +148,8 @@ def fit_rigid_body() -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seeds", default="0-9", help="0-9 or 0,3,5")
-    ap.add_argument("--controllers", nargs="+", default=["pd", "mnn", "dhp"])
+    ap.add_argument("--seeds", default=parse_seeds("0-9"), type=parse_seeds, help="0-9 or 0,3,5")
+    ap.add_argument("--controllers", nargs="+", default=["pd", "mnn", "dhp"], choices=("pd", "mnn", "dhp"))
     ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=SETTINGS)
     ap.add_argument("--jobs", type=int, default=1, help="worker processes")
     ap.add_argument("--set", dest="overrides", action="append", default=[], help="KEY=VALUE controller override")
@@ -148,8 +159,16 @@ def main(argv: list[str] | None = None) -> int:
     if args.fit:
         print(json.dumps(fit_rigid_body()))
         return 0
+    if args.jobs < 1:
+        ap.error(f"--jobs {args.jobs}: expected 1 or more worker processes")
+    from config.schema import ConfigError
+    try:
+        controllers_with(args.overrides)  # refused here, before any worker starts, with its reason
+    except ConfigError as exc:
+        print(f"plant_seeds.py: {exc}", file=sys.stderr)
+        return 2
     jobs = [(s, c, seed, args.overrides) for s in args.settings for c in args.controllers
-            for seed in parse_seeds(args.seeds)]
+            for seed in args.seeds]
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
             runs = list(pool.map(one_run, jobs))

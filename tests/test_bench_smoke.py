@@ -65,6 +65,21 @@ def test_controller_side_ab_refuses_a_directory_that_is_not_a_checkout(tmp_path:
     assert proc.returncode == 2 and "not a checkout of this project" in proc.stderr
 
 
+@pytest.mark.parametrize("option, named", [
+    (["--set", "dhp.k_d=[1.0,1.0,1.0]"], "dhp.k_d = [1.0, 1.0, 1.0]: unknown key; allowed keys: beta, gains"),
+    (["--set", "dhp.gains.k_d=[3,3,3]"], "dhp.gains.k_d[0] = 3.0: out of range"),
+    (["--set", "n_neurons"], "KEY=VALUE"),
+    (["--seeds", "0-x"], "argument --seeds: '0-x'"),
+])
+def test_plant_seeds_refuses_a_bad_option_before_any_run(option: list[str], named: str) -> None:
+    """Exit 2 and the reason, also with worker processes (a worker's ConfigError once came back as
+    "BrokenProcessPool": see tests/test_errors_pickle.py)."""
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "plant_seeds.py"), "--jobs", "2", *option],
+                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and named in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+    assert proc.stdout == ""
+
+
 def test_controller_side_ab_alone_measures_this_tree() -> None:
     """Without --against: this tree's per-call medians, every section timed, no ratio."""
     proc = subprocess.run([sys.executable, str(ROOT / "bench" / "controller_side_ab.py"), "--steps", "200"],
