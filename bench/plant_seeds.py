@@ -3,6 +3,7 @@ plants that are not the model (controller/plants.py).  Prints one JSON object.
 
     .venv/bin/python bench/plant_seeds.py [--seeds 0-9] [--controllers pd mnn dhp]
         [--settings nominal realism h1 rigid-body] [--jobs 2] [--set dhp.n_neurons=12 ...]
+        [--profile config/controllers/model-error]
     .venv/bin/python bench/plant_seeds.py --fit
 
 Every run is ``daemon.simulate.run_scenario`` on the article's scenario (the daemon's own loop on
@@ -10,7 +11,8 @@ the simulated clock).  Per setting and controller: the median, min and max over 
 index per joint (e_max, e_rmse [rad], s_max, s_rmse [rad/s]), the error at the first trajectory
 sample (max over seeds, per joint [rad]), and, for DHP, per seed whether every index is at or
 below Table 1's DHP value.  ``--set KEY=VALUE`` overrides a controller setting for every run
-(a YAML value; e.g. ``dhp.n_neurons=12``), to measure a variant over the same seeds.
+(a YAML value; e.g. ``dhp.n_neurons=12``), to measure a variant over the same seeds;
+``--profile DIR`` takes the controller files found in DIR in place of the shipped ones.
 
 ``--fit`` prints instead the least-squares fit of the rigid-body arm's drive constants to the
 article's H2 model (docs/plant-model.md): the numbers ``config/drivers/loopback.yaml`` ships.
@@ -30,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 
 SETTINGS = ("nominal", "realism", "h1", "rigid-body")
+PROFILE_CONTROLLERS = ("pd", "mnn", "dhp", "hold")
 INDICES = ("e_max", "e_rmse", "s_max", "s_rmse")
 
 
@@ -49,18 +52,29 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def controllers_with(overrides: list[str]) -> Any:
-    """The shipped controllers' settings with ``KEY=VALUE`` overrides merged in.
+def controllers_with(overrides: list[str], profile: str | None = None) -> Any:
+    """The shipped controllers' settings, or those of the folder ``profile`` (its pd.yaml, mnn.yaml,
+    dhp.yaml, hold.yaml in place of the shipped files, e.g. config/controllers/model-error), with
+    ``KEY=VALUE`` overrides merged in.
 
     Raises:
-        ConfigError: an item that is not KEY=VALUE, or a key or value the controllers' schema
-            refuses (the message names the key, the value and what is allowed).
+        ConfigError: a profile folder without any controller file, an item that is not KEY=VALUE,
+            or a key or value the controllers' schema refuses (the message names the key, the
+            value and what is allowed).
     """
-    from config.loader import load_service_config, parse_set_option
-    from config.schema import build, merge, to_plain
+    from config.loader import Override, load_service_config, parse_set_option
+    from config.schema import ConfigError, build, merge, to_plain
     from controller.factory import ControllersConfig
 
-    plain = to_plain(load_service_config(None).controllers)
+    files: list[Override] = []
+    if profile is not None:
+        folder = Path(profile).resolve()
+        files = [Override(f"controllers.{name}", str(folder / f"{name}.yaml"), f"--profile {profile}")
+                 for name in PROFILE_CONTROLLERS if (folder / f"{name}.yaml").is_file()]
+        if not files:
+            raise ConfigError(f"--profile {profile}", "", str(folder),
+                              f"a folder holding one or more of {', '.join(f'{n}.yaml' for n in PROFILE_CONTROLLERS)}")
+    plain = to_plain(load_service_config(None, overrides=files).controllers)
     for item in overrides:
         override = parse_set_option(item)
         nested: Any = override.value
@@ -70,19 +84,20 @@ def controllers_with(overrides: list[str]) -> Any:
     return build(ControllersConfig, plain, source="--set")
 
 
-def one_run(job: tuple[str, str, int, list[str]]) -> dict[str, Any]:
-    """One scenario: (setting, controller, seed, overrides) -> indices and first-sample error."""
+def one_run(job: tuple[str, str, int, list[str], str | None]) -> dict[str, Any]:
+    """One scenario: (setting, controller, seed, overrides, profile) -> indices and first-sample error."""
     from config.loader import load_service_config, load_trajectory
     from daemon.simulate import ScenarioError, run_scenario
     from daemon.telemetry import PHASE_TRAJECTORY
 
-    setting, controller, seed, overrides = job
+    setting, controller, seed, overrides, profile = job
     cfg = load_service_config(None)
     traj = load_trajectory("paper", arm=cfg.arm)
     realism = setting == "realism"
     plant = None if setting in ("nominal", "realism") else setting
     try:
-        result = run_scenario(traj, controller, arm=cfg.arm, controllers=controllers_with(overrides), seed=seed,
+        result = run_scenario(traj, controller, arm=cfg.arm, controllers=controllers_with(overrides, profile),
+                              seed=seed,
                               realism=realism, plant=plant)
     except ScenarioError as exc:          # a refused or failed run is a result too
         return {"setting": setting, "controller": controller, "seed": seed, "error": str(exc)}
@@ -153,6 +168,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settings", nargs="+", default=list(SETTINGS), choices=SETTINGS)
     ap.add_argument("--jobs", type=int, default=1, help="worker processes")
     ap.add_argument("--set", dest="overrides", action="append", default=[], help="KEY=VALUE controller override")
+    ap.add_argument("--profile", help="a folder of controller files used in place of the shipped ones "
+                                      "(e.g. config/controllers/model-error)")
     ap.add_argument("--runs", action="store_true", help="also print every run")
     ap.add_argument("--fit", action="store_true", help="print the rigid-body drive fit instead")
     args = ap.parse_args(argv)
@@ -163,18 +180,18 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--jobs {args.jobs}: expected 1 or more worker processes")
     from config.schema import ConfigError
     try:
-        controllers_with(args.overrides)  # refused here, before any worker starts, with its reason
+        controllers_with(args.overrides, args.profile)  # refused here, before any worker starts, with its reason
     except ConfigError as exc:
         print(f"plant_seeds.py: {exc}", file=sys.stderr)
         return 2
-    jobs = [(s, c, seed, args.overrides) for s in args.settings for c in args.controllers
+    jobs = [(s, c, seed, args.overrides, args.profile) for s in args.settings for c in args.controllers
             for seed in args.seeds]
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
             runs = list(pool.map(one_run, jobs))
     else:
         runs = [one_run(j) for j in jobs]
-    out: dict[str, Any] = {"overrides": args.overrides, "summary": summarise(runs)}
+    out: dict[str, Any] = {"profile": args.profile, "overrides": args.overrides, "summary": summarise(runs)}
     if args.runs:
         out["runs"] = runs
     print(json.dumps(out))

@@ -1,0 +1,108 @@
+"""The model-error profile, config/controllers/model-error (docs/controllers.md, "The model-error
+profile"): K_D 1.0 for the three controllers, and DHP with 16 neurons at half the learning rates.
+
+Its files hold only the keys that differ from the shipped ones, the rest being the dataclass
+defaults; that is sound because every shipped full file equals those defaults (tested here).
+bench/plant_seeds.py --profile config/controllers/model-error gives its figures over seeds 0-9 and
+the held-out 10-29.  Here: the runs where the shipped (article's) settings miss a bar, and the
+user's path to the profile (a deployment that names its files).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from config.files import read_yaml, shipped
+from config.loader import Override, load_service_config
+from config.schema import build
+from controller.dhp import DHPConfig
+from controller.hold import HoldConfig
+from controller.indices import INDEX_NAMES, TABLE1
+from controller.mnn import MNNConfig
+from controller.pd import PDConfig
+from daemon.simulate import run_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+PROFILE = shipped("controllers/model-error")
+CONFIGS = {"pd": PDConfig, "mnn": MNNConfig, "dhp": DHPConfig, "hold": HoldConfig}
+
+
+def _profile_service():
+    return load_service_config(None, [Override(f"controllers.{name}", str(PROFILE / f"{name}.yaml"), "test")
+                                      for name in ("pd", "mnn", "dhp")])
+
+
+def _changed(a, b, prefix: str = "") -> set[str]:
+    """The dotted names of the fields in which dataclasses ``a`` and ``b`` differ."""
+    out: set[str] = set()
+    for f in dataclasses.fields(a):
+        x, y = getattr(a, f.name), getattr(b, f.name)
+        if dataclasses.is_dataclass(x):
+            out |= _changed(x, y, f"{prefix}{f.name}.")
+        elif x != y:
+            out.add(prefix + f.name)
+    return out
+
+
+@pytest.mark.parametrize("name", CONFIGS)
+def test_every_shipped_controller_file_equals_its_defaults(name):
+    """What the profile's partial files lean on: a key they leave out is the shipped value."""
+    assert build(CONFIGS[name], read_yaml(shipped(f"controllers/{name}.yaml"))) == CONFIGS[name]()
+
+
+def test_the_profile_changes_the_documented_keys_and_nothing_else():
+    shipped_cfg, profile = load_service_config(None).controllers, _profile_service().controllers
+    assert _changed(shipped_cfg.pd, profile.pd) == {"gains.k_d"}
+    assert _changed(shipped_cfg.mnn, profile.mnn) == {"gains.k_d"}
+    assert _changed(shipped_cfg.dhp, profile.dhp) == {"gains.k_d", "n_neurons", "learning_rate_actor",
+                                                      "learning_rate_critic"}
+    assert profile.pd.gains == profile.mnn.gains == profile.dhp.gains   # one set of gains, as the article's
+    assert profile.dhp.gains.k_d == (1.0, 1.0, 1.0) and profile.dhp.n_neurons == 16
+    n_gamma = profile.dhp.n_neurons * profile.dhp.learning_rate_actor[0]
+    assert n_gamma == shipped_cfg.dhp.n_neurons * shipped_cfg.dhp.learning_rate_actor[0]
+    assert profile.hold == shipped_cfg.hold
+
+
+def _within_table1(run) -> list[str]:
+    return [f"{name}{j + 1} = {ours:.4g} > {paper:.4g}"
+            for name in INDEX_NAMES
+            for j, (ours, paper) in enumerate(zip(getattr(run.indices, name), getattr(TABLE1["dhp"], name)))
+            if not ours <= paper]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("plant, seed", [(None, 9), ("rigid-body", 7), ("rigid-body", 20)],
+                         ids=["nominal-seed-9", "rigid-body-seed-7", "rigid-body-seed-20"])
+def test_where_the_article_settings_miss_the_profile_keeps_every_index_within_table1(trajectory, plant, seed):
+    """Nominal seed 9 (shipped e_max2 .0116 > .0077) and rigid-body seeds 7 and 20 (shipped: an
+    encoder_freeze fault, the drive chattering; 20 is one of the held-out seeds)."""
+    service = _profile_service()
+    run = run_scenario(trajectory, "dhp", arm=service.arm, controllers=service.controllers, seed=seed, plant=plant)
+    assert run.end_reason == "finished", run.end_reason
+    assert not _within_table1(run), _within_table1(run)
+
+
+@pytest.mark.slow
+def test_a_deployment_naming_the_profile_files_runs_it_through_scorbotctl_simulate(tmp_path: Path):
+    """The user's path: a copy of the loopback deployment whose ``controllers`` name the profile
+    (seed 9: the shipped files would miss e_max2, so a profile left unread fails here)."""
+    entry = read_yaml(shipped("service/loopback.yaml"))
+    base = shipped("service")
+    entry["arm"] = str((base / entry["arm"]).resolve())                  # the copy lives elsewhere
+    entry["driver"]["options"] = str((base / entry["driver"]["options"]).resolve())
+    entry["controllers"] = {name: str(PROFILE / f"{name}.yaml") for name in ("pd", "mnn", "dhp")} | {
+        "hold": str(shipped("controllers/hold.yaml"))}
+    path = tmp_path / "model-error.yaml"
+    path.write_text(yaml.safe_dump(entry, sort_keys=False))
+    proc = subprocess.run([sys.executable, "-m", "daemon.cli", "simulate", "--config", str(path), "--controller",
+                           "dhp", "--seed", "9", "--json"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    data = json.loads(proc.stdout)["data"]
+    e_max = data["metrics"]["e_max"]
+    assert all(ours <= paper for ours, paper in zip(e_max, TABLE1["dhp"].e_max)), e_max
