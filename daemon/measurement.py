@@ -93,6 +93,11 @@ class Measurement:
         self._prev_dev_time: float | None = None
         self._freeze_cycles = [0, 0, 0]
         self._freeze_window = safety.freeze_window_cycles(period_s)
+        # Per joint, over the current freeze count: the sign of u - G last cycle and how often it
+        # changed.  A drive alternating every cycle with no count is a chattering loop, which the
+        # fault's cause then says (the fault is the same: no count under a large drive).
+        self._freeze_sign = [0, 0, 0]
+        self._freeze_flips = [0, 0, 0]
         # The jump check allows the motion of a few periods, and of any gap the miss span lets the
         # loop ride out without a fault (the arm keeps moving meanwhile).
         self._outage_unhomes_s = max(OUTAGE_UNHOMES_PERIODS * period_s, safety.driver_miss_span_s)
@@ -221,13 +226,28 @@ class Measurement:
         for j in range(3):
             pushing = abs(u_written[j] - g[j]) > self._safety.encoder_freeze_u
             if pushing and counts[j] == prev[j]:
+                sign = 1 if u_written[j] > g[j] else -1
+                if self._freeze_cycles[j] == 0:
+                    self._freeze_flips[j] = 0
+                elif sign != self._freeze_sign[j]:
+                    self._freeze_flips[j] += 1
+                self._freeze_sign[j] = sign
                 self._freeze_cycles[j] += 1
                 if self._freeze_cycles[j] >= self._freeze_window:
-                    self._fault("encoder_freeze", f"joint {j + 1}: |u - G| > {self._safety.encoder_freeze_u:g} "
-                                                  f"for {self._freeze_cycles[j]} cycles without a count",
-                                now, joint=j + 1)
+                    self._fault("encoder_freeze", self._freeze_cause(j), now, joint=j + 1)
             else:
                 self._freeze_cycles[j] = 0
+
+    def _freeze_cause(self, j: int) -> str:
+        """The encoder_freeze cause for joint ``j`` (0-based), with the chatter diagnosis when the
+        drive changed sign in more than half of the counted cycles."""
+        n, flips = self._freeze_cycles[j], self._freeze_flips[j]
+        cause = f"joint {j + 1}: |u - G| > {self._safety.encoder_freeze_u:g} for {n} cycles without a count"
+        if 2 * flips > n:
+            cause += (f"; u - G changed sign {flips} times in them: a loop that chatters (its gain too high "
+                      "for this arm, e.g. K_D: docs/operations.md, bring-up step 8) more likely than a "
+                      "frozen encoder")
+        return cause
 
     # ------------------------------------------------------------------ calibration
     def unhome(self, joints: Iterable[int], why: str, keep_calibration: bool = False) -> None:

@@ -164,7 +164,9 @@ FAULTS: dict[str, FaultSpec] = {
     "device_fault": FaultSpec(0, "the device latched a fault (watchdog, amplifier, over-current, encoder, heartbeat)",
                               "remove the cause, then reset (reset clears the device latch)"),
     "encoder_jump": FaultSpec(0, "an encoder moved more in one cycle than the joint can", "check the encoder wiring, then reset"),
-    "encoder_freeze": FaultSpec(0, "a large drive command and no encoder count change", "check the encoder and the motor, then reset"),
+    "encoder_freeze": FaultSpec(0, "a large drive command and no encoder count change",
+                                "check the encoder and the motor (the gains if the cause says the drive changed sign), "
+                                "then reset"),
     "home_switch": FaultSpec(0, "a home switch closed far from where a homed joint expects it",
                              "check the switch and re-home after reset"),
     "hard_limit": FaultSpec(0, "a homed joint is beyond its mechanical span", "move the joint inside its span by hand, then reset"),

@@ -6,14 +6,18 @@ reset, reset refused while the cause persists, and after reset + start no jump i
 """
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from support.daemon_rig import DaemonRig, calibrate_by_hand, short_move
 
 from controller import plant_model
+from controller.arm import ArmConfig
 from daemon.cli_format import format_status
-from daemon.safety import FAULTS, State
+from daemon.measurement import Measurement
+from daemon.safety import FAULTS, SafetyConfig, State
 from daemon.telemetry import PHASE_STOPPING
 
 
@@ -111,7 +115,49 @@ def test_encoder_freeze_is_detected_within_two_cycles_of_the_freeze_window(rig):
             break
         run += 1
     assert window <= run <= window + 2
+    assert "chatters" not in rig.loop.status().faults[0].cause    # a steady push: no chatter diagnosis
     _recover(rig)
+
+
+def _freeze_checker(faults: list) -> Measurement:
+    """A Measurement whose freeze check runs alone: a powered machine, faults into ``faults``."""
+    m = Measurement(arm=ArmConfig(), safety=SafetyConfig(), model=plant_model.nominal_params(), driver=None,
+                    period_s=0.01, velocity_filter_hz=0.0, machine=SimpleNamespace(state=State.RUNNING),
+                    fault=lambda kind, cause, now, joint=None: faults.append((kind, cause, joint)),
+                    new_frame=lambda: None)
+    m.q = np.array([0.0, 0.4, -0.9])
+    m._prev_counts = (0, 0, 0)
+    return m
+
+
+@pytest.mark.parametrize("alternating", [False, True])
+def test_encoder_freeze_says_when_the_drive_alternated_sign_a_chattering_loop(alternating):
+    """A frozen count under a steady push is a frozen encoder or a stalled motor; under a drive
+    that changes sign every cycle (the rigid-body arm at K_D 1.2, docs/controllers.md) it is a
+    chattering loop, and the cause points at the gains.  The fault is the same in both."""
+    faults: list = []
+    m = _freeze_checker(faults)
+    g = plant_model.gravity(m._model, m.q)
+    window = SafetyConfig().freeze_window_cycles(0.01)
+    for k in range(window):
+        push = 0.8 * (-1) ** k if alternating else 0.8
+        m._freeze_check(SimpleNamespace(counts=(k + 1, 0, k + 1)), (g[0], g[1] + push, g[2]), now=0.01 * k)
+    assert [(kind, joint) for kind, _, joint in faults] == [("encoder_freeze", 2)]
+    cause = faults[0][1]
+    assert f"for {window} cycles without a count" in cause
+    if alternating:
+        assert f"changed sign {window - 1} times" in cause and "K_D" in cause, cause
+    else:
+        assert "changed sign" not in cause, cause
+
+
+def test_a_chattering_drive_whose_encoder_counts_is_no_freeze():
+    faults: list = []
+    m = _freeze_checker(faults)
+    g = plant_model.gravity(m._model, m.q)
+    for k in range(50):
+        m._freeze_check(SimpleNamespace(counts=(0, k % 2, 0)), (g[0], g[1] + 0.8 * (-1) ** k, g[2]), now=0.01 * k)
+    assert faults == []
 
 
 def test_estop_input_latches_estop_and_reset_is_refused_while_pressed(rig):
