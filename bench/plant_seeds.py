@@ -33,22 +33,28 @@ import numpy as np  # noqa: E402
 
 SETTINGS = ("nominal", "realism", "h1", "rigid-body")
 PROFILE_CONTROLLERS = ("pd", "mnn", "dhp", "hold")
+MAX_SEEDS = 10_000          # a larger sweep is a mistyped range (and its job list would not fit in memory)
 INDICES = ("e_max", "e_rmse", "s_max", "s_rmse")
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``0-9`` or ``0,3,5``.  Raises argparse.ArgumentTypeError naming the text otherwise."""
+    """``0-9`` or ``0,3,5``: distinct seeds >= 0, at most :data:`MAX_SEEDS` of them.
+
+    Raises:
+        argparse.ArgumentTypeError: naming the text and what is accepted.
+    """
     try:
         if "-" in text:
-            lo, hi = text.split("-", 1)
-            seeds = list(range(int(lo), int(hi) + 1))
+            lo, hi = (int(v) for v in text.split("-", 1))
+            count = hi - lo + 1
+            seeds = list(range(lo, hi + 1)) if 0 < count <= MAX_SEEDS else []
         else:
             seeds = [int(v) for v in text.split(",")]
     except ValueError:
         seeds = []
-    if not seeds or min(seeds) < 0:
+    if not seeds or min(seeds) < 0 or len(seeds) > MAX_SEEDS or len(set(seeds)) != len(seeds):
         raise argparse.ArgumentTypeError(f"{text!r}: expected a range such as 0-9 or a list such as 0,3,5 "
-                                         "of seeds >= 0")
+                                         f"of distinct seeds >= 0, at most {MAX_SEEDS} of them")
     return seeds
 
 
@@ -69,11 +75,18 @@ def controllers_with(overrides: list[str], profile: str | None = None) -> Any:
     files: list[Override] = []
     if profile is not None:
         folder = Path(profile).resolve()
+        stray = sorted(p.name for p in folder.glob("*") if p.suffix in (".yaml", ".yml") and p.is_file()
+                       and p.name not in {f"{n}.yaml" for n in PROFILE_CONTROLLERS})
+        if stray:      # a dhp.yml or a typo would silently leave the shipped controller in force
+            raise ConfigError("command line", "--profile", profile,
+                              f"only {', '.join(f'{n}.yaml' for n in PROFILE_CONTROLLERS)} in the folder; "
+                              f"it also holds {', '.join(stray)}")
         files = [Override(f"controllers.{name}", str(folder / f"{name}.yaml"), f"--profile {profile}")
                  for name in PROFILE_CONTROLLERS if (folder / f"{name}.yaml").is_file()]
         if not files:
-            raise ConfigError(f"--profile {profile}", "", str(folder),
-                              f"a folder holding one or more of {', '.join(f'{n}.yaml' for n in PROFILE_CONTROLLERS)}")
+            raise ConfigError("command line", "--profile", profile,
+                              f"a folder holding one or more of {', '.join(f'{n}.yaml' for n in PROFILE_CONTROLLERS)} "
+                              f"(looked in {folder})")
     plain = to_plain(load_service_config(None, overrides=files).controllers)
     for item in overrides:
         override = parse_set_option(item)
@@ -84,20 +97,20 @@ def controllers_with(overrides: list[str], profile: str | None = None) -> Any:
     return build(ControllersConfig, plain, source="--set")
 
 
-def one_run(job: tuple[str, str, int, list[str], str | None]) -> dict[str, Any]:
-    """One scenario: (setting, controller, seed, overrides, profile) -> indices and first-sample error."""
+def one_run(job: tuple[str, str, int, Any]) -> dict[str, Any]:
+    """One scenario: (setting, controller, seed, the ControllersConfig that main checked) -> indices
+    and first-sample error."""
     from config.loader import load_service_config, load_trajectory
     from daemon.simulate import ScenarioError, run_scenario
     from daemon.telemetry import PHASE_TRAJECTORY
 
-    setting, controller, seed, overrides, profile = job
+    setting, controller, seed, controllers = job
     cfg = load_service_config(None)
     traj = load_trajectory("paper", arm=cfg.arm)
     realism = setting == "realism"
     plant = None if setting in ("nominal", "realism") else setting
     try:
-        result = run_scenario(traj, controller, arm=cfg.arm, controllers=controllers_with(overrides, profile),
-                              seed=seed,
+        result = run_scenario(traj, controller, arm=cfg.arm, controllers=controllers, seed=seed,
                               realism=realism, plant=plant)
     except ScenarioError as exc:          # a refused or failed run is a result too
         return {"setting": setting, "controller": controller, "seed": seed, "error": str(exc)}
@@ -174,20 +187,21 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--fit", action="store_true", help="print the rigid-body drive fit instead")
     args = ap.parse_args(argv)
     if args.fit:
+        if args.overrides or args.profile:
+            ap.error("--fit takes no --set or --profile: it fits the plant, not a controller")
         print(json.dumps(fit_rigid_body()))
         return 0
     if args.jobs < 1:
         ap.error(f"--jobs {args.jobs}: expected 1 or more worker processes")
     from config.schema import ConfigError
-    try:
-        controllers_with(args.overrides, args.profile)  # refused here, before any worker starts, with its reason
+    try:   # built once, here: a refusal comes before any run, and every run uses what was checked
+        controllers = controllers_with(args.overrides, args.profile)
     except ConfigError as exc:
         print(f"plant_seeds.py: {exc}", file=sys.stderr)
         return 2
-    jobs = [(s, c, seed, args.overrides, args.profile) for s in args.settings for c in args.controllers
-            for seed in args.seeds]
+    jobs = [(s, c, seed, controllers) for s in args.settings for c in args.controllers for seed in args.seeds]
     if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
+        with ProcessPoolExecutor(min(args.jobs, len(jobs))) as pool:
             runs = list(pool.map(one_run, jobs))
     else:
         runs = [one_run(j) for j in jobs]

@@ -7,6 +7,7 @@ bench/status_polling.py is left out: it needs a 24 s run of a real daemon; bench
 """
 from __future__ import annotations
 
+import importlib.util
 import json
 import subprocess
 import sys
@@ -65,18 +66,47 @@ def test_controller_side_ab_refuses_a_directory_that_is_not_a_checkout(tmp_path:
     assert proc.returncode == 2 and "not a checkout of this project" in proc.stderr
 
 
+def _plant_seeds_module():
+    spec = importlib.util.spec_from_file_location("plant_seeds", ROOT / "bench" / "plant_seeds.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 @pytest.mark.parametrize("option, named", [
     (["--set", "dhp.k_d=[1.0,1.0,1.0]"], "dhp.k_d = [1.0, 1.0, 1.0]: unknown key; allowed keys: beta, gains"),
     (["--set", "dhp.gains.k_d=[3,3,3]"], "dhp.gains.k_d[0] = 3.0: out of range"),
     (["--set", "n_neurons"], "KEY=VALUE"),
     (["--seeds", "0-x"], "argument --seeds: '0-x'"),
+    (["--profile", "tests"], "--profile = 'tests': a folder holding one or more of pd.yaml"),
+    (["--seeds", "0-999999999999"], "at most 10000 of them"),
+    (["--seeds", "1,1"], "distinct seeds"),
+    (["--fit", "--set", "dhp.n_neurons=3"], "--fit takes no --set or --profile"),
 ])
-def test_plant_seeds_refuses_a_bad_option_before_any_run(option: list[str], named: str) -> None:
-    """Exit 2 and the reason, also with worker processes (a worker's ConfigError once came back as
-    "BrokenProcessPool": see tests/test_errors_pickle.py)."""
-    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "plant_seeds.py"), "--jobs", "2", *option],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 2 and named in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
+def test_plant_seeds_refuses_a_bad_option_before_any_run(option: list[str], named: str, capsys) -> None:
+    try:
+        code = _plant_seeds_module().main(["--jobs", "2", *option])
+    except SystemExit as exc:                    # argparse's own refusals
+        code = exc.code
+    out, err = capsys.readouterr()
+    assert code == 2 and named in err and out == "", err
+
+
+def test_plant_seeds_refuses_a_profile_file_it_would_not_read(tmp_path: Path, capsys) -> None:
+    """A dhp.yml beside pd.yaml would leave the shipped DHP in force without a word."""
+    (tmp_path / "pd.yaml").write_text("gains: {k_d: [1.0, 1.0, 1.0]}\n")
+    (tmp_path / "dhp.yml").write_text("n_neurons: 16\n")
+    assert _plant_seeds_module().main(["--profile", str(tmp_path)]) == 2
+    assert "it also holds dhp.yml" in capsys.readouterr().err
+
+
+def test_plant_seeds_with_workers_names_a_bad_key_instead_of_a_broken_pool() -> None:
+    """The whole script, two worker processes: a bad key once came back from a worker as
+    "BrokenProcessPool" (tests/test_errors_pickle.py guards the pickling); now the parent checks
+    the settings before any worker starts."""
+    proc = subprocess.run([sys.executable, str(ROOT / "bench" / "plant_seeds.py"), "--jobs", "2", "--set",
+                           "dhp.k_d=[1.0,1.0,1.0]"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "unknown key" in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
     assert proc.stdout == ""
 
 

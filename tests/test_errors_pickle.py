@@ -83,3 +83,14 @@ def test_the_error_survives_a_pickle_round_trip(cls: type) -> None:
     assert str(copy) == str(error)
     assert copy.args == error.args
     assert {k: repr(v) for k, v in vars(copy).items()} == {k: repr(v) for k, v in vars(error).items()}
+    if isinstance(error, OSError):     # OSError pickles these apart from args and __dict__
+        assert (copy.errno, copy.strerror, copy.filename) == (error.errno, error.strerror, error.filename)
+
+
+def test_an_os_error_with_errno_and_file_keeps_them() -> None:
+    from drivers.base import DriverIOError
+
+    error = DriverIOError(5, "Input/output error", "/dev/scorbot-box")
+    copy = pickle.loads(pickle.dumps(error))
+    assert (copy.errno, copy.strerror, copy.filename, str(copy)) == (5, "Input/output error", "/dev/scorbot-box",
+                                                                      str(error))
