@@ -2,7 +2,6 @@
 # Only the keys that differ from ../dhp.yaml are here; every other key is the shipped default.
 # Not the article's settings: the article's scenario and Table 1 comparison use ../dhp.yaml.
 gains:
-  lambda_: [1.0, 1.0, 1.0]   # as shipped
   k_d: [1.0, 1.0, 1.0]       # the PD base s(k+1) = (I - K_D M^-1 M^) s stays stable while the model
                              #   overestimates the inertia by up to 2/K_D = 2x (1.67x at the article's 1.2;
                              #   the rigid-body arm needs 1.73x)
