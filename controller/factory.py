@@ -5,7 +5,11 @@ The daemon and the tests never import a controller class directly: they hold a
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
+
+from config.schema import plain_differences, to_plain
 
 from controller.base import TrackingController
 from controller.delay_compensation import DelayCompensated
@@ -27,6 +31,18 @@ class ControllersConfig:
     mnn: MNNConfig = field(default_factory=MNNConfig, metadata={"doc": "two-layer NN baseline"})
     hold: HoldConfig = field(default_factory=HoldConfig,
                              metadata={"doc": "the daemon's hold / brake / homing law (not a tracking controller)"})
+
+
+def differences_from_shipped(controllers: Mapping[str, Any], name: str) -> dict[str, Any]:
+    """The settings of controller ``name`` in ``controllers`` that are not the shipped ones (the
+    article's, config/controllers/<name>.yaml, which equal the dataclass defaults), as
+    ``{"dhp.n_neurons": 16, ...}``.  ``controllers`` is plain data: ``to_plain`` of a
+    :class:`ControllersConfig`, or a run header's ``config.controllers``.  Empty for an unknown
+    ``name`` or one the mapping does not hold (an old header)."""
+    shipped = to_plain(ControllersConfig())
+    if name not in shipped or not isinstance(controllers.get(name), Mapping):
+        return {}
+    return {f"{name}.{key}": value for key, value in plain_differences(controllers[name], shipped[name]).items()}
 
 
 def make_controller(name: str, config: ControllersConfig, model: PlantParams, seed: int,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -78,11 +79,13 @@ TABLE1: dict[str, QualityIndices] = {
 }
 
 
-def format_comparison(ours: QualityIndices, controller: str, *, ours_from: str = "this run") -> str:
+def format_comparison(ours: QualityIndices, controller: str, *, ours_from: str = "this run",
+                      settings_changed: Mapping[str, Any] | None = None) -> str:
     """A plain-text table of our 12 indices beside the article's Table 1 column for ``controller``,
     with a last line saying where each column comes from: ``ours_from`` describes ours (e.g. "a
     simulation on the loopback plant model"); Table 1 is the article's experiment on the real
-    arm; ratio = ours / Table 1."""
+    arm; ratio = ours / Table 1.  ``settings_changed`` (``controller.factory.differences_from_shipped``)
+    adds a line naming the settings of ours that are not the article's."""
     paper = TABLE1.get(controller)
     lines = [f"{'index':<8}{'unit':<7}{'joint':>5}{'ours':>12}{'Table 1':>12}{'ratio':>8}"]
     for name in INDEX_NAMES:
@@ -93,4 +96,12 @@ def format_comparison(ours: QualityIndices, controller: str, *, ours_from: str =
             lines.append(f"{name:<8}{INDEX_UNITS[name]:<7}{j + 1:>5}{mine:>12.4g}{ref:>12.4g}{ratio:>8.2f}")
     lines.append(f"ours: {ours_from}; Table 1: the article's experiment on the real Scorbot-ER 4pc; "
                  "ratio = ours / Table 1 (below 1: a smaller error than the article's)")
+    if settings_changed:
+        lines.append(settings_note(settings_changed))
     return "\n".join(lines)
+
+
+def settings_note(settings_changed: Mapping[str, Any]) -> str:
+    """``settings not the article's: dhp.n_neurons = 16, ...`` for a comparison with Table 1."""
+    shown = ", ".join(f"{key} = {value}" for key, value in settings_changed.items())
+    return f"settings not the article's (the shipped ones): {shown}"

@@ -13,6 +13,7 @@ be quick: bench/cli_startup.py); the numerical layers load in the commands that 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -237,7 +238,9 @@ class Ctl:
             return Outcome.of(reply)
         final = self.wait_final(self.wait_idle(reply_before=before), run_dir=(reply.data or {}).get("run_dir"))
         result = final.get("last_result") or {}
-        text = cli_format.format_result(result, final.get("driver")) if result else cli_format.format_status(final)
+        text = (cli_format.format_result(result, final.get("driver"),
+                                         settings_changed=settings_changed_of_result(result))
+                if result else cli_format.format_status(final))
         if result and not result.get("final"):
             tel = final.get("telemetry") or {}
             return Outcome(False, NOT_FINISHED, f"the run ended ({result.get('end_reason')}) but its result is not "
@@ -453,9 +456,10 @@ class Ctl:
             return Outcome.error(FAILED, str(exc))
         driver = ((run.header.get("config") or {}).get("driver") or {}).get("name")
         realism = bool(run.header.get("realism"))
+        changed = run_settings_changed(run.header)
         text = format_comparison(indices, str(run.header.get("controller", "")),
                                  ours_from=cli_format.ours_from(driver, offline=run.header.get("clock") == "simulated",
-                                                                realism=realism))
+                                                                realism=realism), settings_changed=changed)
         if run.result is None:
             note: str | None = ("unfinished: no result.json (still recording, or its daemon has not "
                                 "restarted since it died)")
@@ -463,16 +467,15 @@ class Ctl:
             note = cut_short_note(run.result) or telemetry_problem(run.result)
         if note:
             text = f"{path.name}: {note}\n{text}"
-        data: dict[str, Any] = {"run_dir": str(path), "indices": indices.as_dict(), "note": note}
+        data: dict[str, Any] = {"run_dir": str(path), "indices": indices.as_dict(), "note": note,
+                                "settings_changed": changed}
         if self.args.out:
             from daemon.report_index import publish_report, report_name
 
             controller = str(run.header.get("controller", "run"))
             context = _run_context(run.header)
             if context.realism is None and realism:
-                from daemon.report import ReportContext
-
-                context = ReportContext(realism=True, seeds=context.seeds, plant=context.plant)   # from its header
+                context = dataclasses.replace(context, realism=True)   # from its header
             try:
                 folder, written = publish_report(
                     Path(self.args.out), report_name([controller], realism=context.realism, seeds=context.seeds,
@@ -496,6 +499,7 @@ class Ctl:
         except (ConfigError, ValueError) as exc:
             return Outcome.error(BAD_FILE, str(exc))
         settings = simulation_settings(realism=self.args.realism, seed=self.args.seed, plant=plant.name)
+        changed = controllers_changed(cfg.controllers, [self.args.controller])
         result = run_scenario(traj, self.args.controller, arm=cfg.arm, controllers=cfg.controllers,
                               seed=self.args.seed, realism=self.args.realism, plant=plant,
                               run_root=Path(self.args.report) / "runs" if self.args.report else None,
@@ -505,7 +509,8 @@ class Ctl:
             from daemon.report import ReportContext
             from daemon.report_index import publish_report, report_name
 
-            context = ReportContext(realism=self.args.realism, seeds=(self.args.seed,), plant=_shown(plant.name))
+            context = ReportContext(realism=self.args.realism, seeds=(self.args.seed,), plant=_shown(plant.name),
+                                    settings_changed=changed)
             try:
                 folder, _ = publish_report(
                     Path(self.args.report), report_name([self.args.controller], realism=self.args.realism,
@@ -524,9 +529,11 @@ class Ctl:
             data["report_dir"] = str(folder)
         message = (f"simulated {self.args.scenario} with {self.args.controller} on the {plant.name} plant: "
                    f"{result.steps} steps, {result.sim_time_s:.2f} s simulated in {result.wall_s:.2f} s")
+        data["settings_changed"] = changed
         text = message + "\n" + format_comparison(result.indices, self.args.controller,
                                                   ours_from=cli_format.ours_from(offline=True,
-                                                                                 realism=self.args.realism))
+                                                                                 realism=self.args.realism),
+                                                  settings_changed=changed)
         if folder:
             text += f"\nreport in {folder} (all reports: {folder.parent / 'index.html'})"
         return Outcome(True, protocol.OK, message, data, text)
@@ -553,6 +560,7 @@ class Ctl:
             print(("\r" if tty else "") + cli_format.progress_bar(done / total, f"compare {done}/{total} {label:<14}"),
                   end="" if tty and done < total else "\n", file=self.err, flush=True)
 
+        changed = controllers_changed(cfg.controllers, names)
         try:
             comparison = run_comparison(traj, names, seeds, arm=cfg.arm, controllers_config=cfg.controllers,
                                         realism=self.args.realism, progress=progress, plant=plant)
@@ -563,7 +571,8 @@ class Ctl:
             from daemon.report import ReportContext
             from daemon.report_index import publish_report, report_name
 
-            context = ReportContext(realism=self.args.realism, seeds=seeds, plant=_shown(plant.name))
+            context = ReportContext(realism=self.args.realism, seeds=seeds, plant=_shown(plant.name),
+                                    settings_changed=changed)
             try:
                 folder, _ = publish_report(
                     Path(self.args.report), report_name(names, realism=self.args.realism, seeds=seeds,
@@ -575,6 +584,7 @@ class Ctl:
                                         "plant": plant.name}})
             except (ImportError, OSError, ValueError) as exc:
                 return Outcome.error(FAILED, f"compare: {exc}")
+        from controller.indices import settings_note
         from daemon.report_tables import indices_markdown
 
         doc = {"scenario": self.args.scenario, "controllers": list(names), "seeds": list(seeds),
@@ -584,8 +594,10 @@ class Ctl:
                                "max": s.maximum().as_dict(),
                                "seeds": {str(k): qi.as_dict() for k, qi in zip(s.seeds, s.per_seed)}}
                            for n, s in comparison.summaries.items()}}
+        doc["settings_changed"] = changed
         text = indices_markdown(comparison.summaries, title=f"{', '.join(names)} on {self.args.scenario}, "
-                                f"{'realism' if self.args.realism else 'nominal'}, {plant.name} plant, {len(seeds)} seed(s)")
+                                f"{'realism' if self.args.realism else 'nominal'}, {plant.name} plant, {len(seeds)} seed(s)",
+                                notes=(settings_note(changed),) if changed else ())
         if folder:
             text += f"\nreport in {folder} (all reports: {folder.parent / 'index.html'})"
         return Outcome(True, protocol.OK, f"compared {', '.join(names)} on {self.args.scenario} over "
@@ -671,14 +683,50 @@ def _shown(plant: str | None) -> str | None:
 
 def _run_context(header: dict[str, Any]) -> Any:
     """The report titles' context of a recorded run: realism and plant if the run recorded them
-    (offline runs do), and its seed."""
+    (offline runs do), its seed, and the controller's settings that are not the article's."""
     from daemon.report import ReportContext
 
     sim = (header.get("config") or {}).get("simulate") or {}
     realism = sim.get("realism") if isinstance(sim.get("realism"), bool) else None
     plant = _shown(sim.get("plant")) if isinstance(sim.get("plant"), str) else None
     seed = header.get("seed")
-    return ReportContext(realism=realism, seeds=(seed,) if isinstance(seed, int) else (), plant=plant)
+    return ReportContext(realism=realism, seeds=(seed,) if isinstance(seed, int) else (), plant=plant,
+                         settings_changed=run_settings_changed(header))
+
+
+def controllers_changed(controllers: Any, names: Sequence[str]) -> dict[str, Any]:
+    """The settings of the controllers ``names`` (a ControllersConfig) that are not the article's."""
+    from config.schema import to_plain
+    from controller.factory import differences_from_shipped
+
+    plain = to_plain(controllers)
+    return {k: v for name in names for k, v in differences_from_shipped(plain, name).items()}
+
+
+def run_settings_changed(header: dict[str, Any]) -> dict[str, Any]:
+    """The recorded run's controller settings that are not the article's (from its header's
+    config snapshot; empty when the header has none)."""
+    from controller.factory import differences_from_shipped
+
+    controllers = (header.get("config") or {}).get("controllers")
+    if not isinstance(controllers, dict):
+        return {}
+    return differences_from_shipped(controllers, str(header.get("controller", "")))
+
+
+def settings_changed_of_result(result: dict[str, Any]) -> dict[str, Any]:
+    """As :func:`run_settings_changed` for a daemon's result, read from its run directory's
+    header.json; empty when there is none or this client cannot read it (another machine, no
+    permission): the note is then left out, the result itself is unaffected."""
+    from daemon.telemetry import TelemetryError, read_json
+
+    run_dir = result.get("run_dir")
+    if not run_dir:
+        return {}
+    try:
+        return run_settings_changed(read_json(Path(run_dir) / "header.json"))
+    except (OSError, TelemetryError, ValueError):
+        return {}
 
 
 def _run_geometry(header: dict[str, Any]) -> Geometry:

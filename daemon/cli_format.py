@@ -147,9 +147,11 @@ def ours_from(driver: str | None = None, *, offline: bool = False, realism: bool
     return text + (", with realism (noise, estimated velocity, delay, wrong model)" if realism else "")
 
 
-def format_result(result: Mapping[str, Any], driver: str | None = None) -> str:
+def format_result(result: Mapping[str, Any], driver: str | None = None,
+                  settings_changed: Mapping[str, Any] | None = None) -> str:
     """How a run ended and, if it tracked, the 12 indices beside the article's Table 1
-    (``driver``: the daemon's, to say whether "ours" is a simulation or a measurement)."""
+    (``driver``: the daemon's, to say whether "ours" is a simulation or a measurement;
+    ``settings_changed``: the controller's settings that are not the article's)."""
     head = (f"run {result.get('trajectory')} with {result.get('controller')}: {result.get('end_reason')} "
             f"({result.get('samples', 0)} samples)")
     if result.get("run_dir"):
@@ -163,7 +165,7 @@ def format_result(result: Mapping[str, Any], driver: str | None = None) -> str:
     from controller.indices import QualityIndices, format_comparison
 
     return head + "\n" + format_comparison(QualityIndices.from_dict(indices), str(result.get("controller")),
-                                            ours_from=ours_from(driver))
+                                            ours_from=ours_from(driver), settings_changed=settings_changed)
 
 
 def metrics_json(indices: "QualityIndices") -> dict[str, list[float]]:

@@ -25,7 +25,7 @@ import pickle
 import subprocess
 import sys
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -33,7 +33,7 @@ import numpy as np
 
 from controller import kinematics
 from controller.arm import Geometry
-from controller.indices import INDEX_UNITS, TABLE1, QualityIndices
+from controller.indices import INDEX_UNITS, TABLE1, QualityIndices, settings_note
 from daemon.report_tables import (IndexSummary, index_rows, ordered, summaries_of, write_indices_csv,
                                   write_indices_json, write_indices_markdown)
 
@@ -87,11 +87,15 @@ class ReportContext:
         realism: True for ``--realism``, False for nominal, None when not known (an old run).
         seeds: the seeds of Figs. 15-16 (Figs. 8-11 show the first one).
         plant: the plant variant's name (None: the nominal plant).
+        settings_changed: the controllers' settings that are not the article's
+            (``controller.factory.differences_from_shipped``); every title then says so, and the
+            indices and the manifest list them.
     """
 
     realism: bool | None = None
     seeds: tuple[int, ...] = ()
     plant: str | None = None
+    settings_changed: Mapping[str, Any] = field(default_factory=dict)
 
     def describe(self, *, all_seeds: bool = False) -> str:
         """``"realism, plant heavy, seed 0"``; with ``all_seeds`` the seeds of the whole report."""
@@ -100,6 +104,8 @@ class ReportContext:
             parts.append(f"plant {self.plant}")
         if self.seeds:
             parts.append(seed_text(self.seeds) if all_seeds else f"seed {self.seeds[0]}")
+        if self.settings_changed:
+            parts.append("not the article's settings")
         return ", ".join(parts)
 
 
@@ -150,7 +156,8 @@ def write_report(out_dir: Path, runs: Mapping[str, RunData], *, geometry: Geomet
     table_title = _label(title, "quality indices", context.describe(all_seeds=True))
     written.append(write_indices_csv(out_dir / "indices.csv", summaries))
     written.append(write_indices_json(out_dir / "indices.json", summaries, title=title))
-    written.append(write_indices_markdown(out_dir / "indices.md", summaries, title=table_title))
+    notes = (settings_note(context.settings_changed),) if context.settings_changed else ()
+    written.append(write_indices_markdown(out_dir / "indices.md", summaries, title=table_title, notes=notes))
     return written
 
 

@@ -128,11 +128,15 @@ def write_indices_json(path: Path, indices: Mapping[str, QualityIndices | IndexS
     return Path(path)
 
 
-def indices_markdown(indices: Mapping[str, QualityIndices | IndexSummary], *, title: str = "") -> str:
+def indices_markdown(indices: Mapping[str, QualityIndices | IndexSummary], *, title: str = "",
+                     notes: Sequence[str] = ()) -> str:
     """One Markdown table per index: a row per controller (median and [min, max] over the seeds
-    when there is more than one) and per Table 1 column, joints 1/2/3 as columns."""
+    when there is more than one) and per Table 1 column, joints 1/2/3 as columns; ``notes`` are
+    paragraphs under the title (e.g. the settings that are not the article's)."""
     summaries = summaries_of(indices)
     lines = [f"# {title}", ""] if title else []
+    for note in notes:
+        lines += [note, ""]
     for index in INDEX_NAMES:
         lines += [f"## {index} [{INDEX_UNITS[index]}]", "", "| controller | joint 1 | joint 2 | joint 3 |",
                   "|---|---|---|---|"]
@@ -151,6 +155,6 @@ def indices_markdown(indices: Mapping[str, QualityIndices | IndexSummary], *, ti
 
 
 def write_indices_markdown(path: Path, indices: Mapping[str, QualityIndices | IndexSummary], *,
-                           title: str = "") -> Path:
-    Path(path).write_text(indices_markdown(indices, title=title), encoding="utf-8")
+                           title: str = "", notes: Sequence[str] = ()) -> Path:
+    Path(path).write_text(indices_markdown(indices, title=title, notes=notes), encoding="utf-8")
     return Path(path)

@@ -206,8 +206,9 @@ def test_simulate_json_has_exactly_the_documented_keys() -> None:
     envelope = json.loads(out)
     assert set(envelope) == {"ok", "code", "message", "data"} and envelope["ok"] is True
     data = envelope["data"]
-    assert set(data) == {"scenario", "controller", "seed", "realism", "plant", "steps", "sim_time_s", "wall_s", "metrics"}
-    assert data["plant"] == "h1"
+    assert set(data) == {"scenario", "controller", "seed", "realism", "plant", "steps", "sim_time_s", "wall_s", "metrics",
+                         "settings_changed"}
+    assert data["plant"] == "h1" and data["settings_changed"] == {}      # the shipped, article's settings
     assert set(data["metrics"]) == {"e_max", "e_rmse", "s_max", "s_rmse"}
     assert all(len(v) == 3 for v in data["metrics"].values())
 

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from config.files import read_yaml, shipped
-from config.schema import ConfigError, build, field_docs, merge, spec, to_plain
+from config.schema import ConfigError, build, field_docs, merge, plain_differences, spec, to_plain
 from controller.arm import ArmConfig, Geometry
 
 SRC = "arm/test.yaml"
@@ -188,6 +188,16 @@ def test_read_yaml_names_the_file(tmp_path: Path):
 def test_to_plain_inverts_build(enabled, count, mode, label, limit, many, gain, pair):
     obj = Outer(enabled, count, mode, label, limit, tuple(many), {"k": 1.0}, Inner(gain, pair), (Inner(gain, pair),))
     assert build(Outer, to_plain(obj)) == obj
+
+
+def test_plain_differences_names_each_changed_leaf_by_its_dotted_key():
+    reference = {"gains": {"k_d": [1.2, 1.2, 1.2], "lambda_": [1.0, 1.0, 1.0]}, "n": 8, "draw": "uniform"}
+    assert plain_differences(reference, reference) == {}
+    ours = {"gains": {"k_d": [1.0, 1.2, 1.2], "lambda_": [1.0, 1.0, 1.0]}, "n": 16, "extra": True}
+    assert plain_differences(ours, reference) == {"gains.k_d": [1.0, 1.2, 1.2], "n": 16, "extra": True,
+                                                  "draw": None}
+    assert plain_differences({"gains": 3}, {"gains": {"k_d": 1}}) == {"gains": 3}   # a mapping replaced whole
+    assert plain_differences(2, 2.0) == {}     # what JSON reads back equals what was written
 
 
 def test_merge_is_deep_and_override_wins():

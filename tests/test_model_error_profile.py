@@ -20,12 +20,14 @@ import yaml
 
 from config.files import read_yaml, shipped
 from config.loader import Override, load_service_config
-from config.schema import build
+from config.schema import build, to_plain
 from controller.dhp import DHPConfig
 from controller.hold import HoldConfig
-from controller.indices import INDEX_NAMES, TABLE1
+from controller.factory import differences_from_shipped
+from controller.indices import INDEX_NAMES, TABLE1, format_comparison
 from controller.mnn import MNNConfig
 from controller.pd import PDConfig
+from daemon.cli import run_settings_changed, settings_changed_of_result
 from daemon.simulate import run_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,8 +103,48 @@ def test_a_deployment_naming_the_profile_files_runs_it_through_scorbotctl_simula
     path = tmp_path / "model-error.yaml"
     path.write_text(yaml.safe_dump(entry, sort_keys=False))
     proc = subprocess.run([sys.executable, "-m", "daemon.cli", "simulate", "--config", str(path), "--controller",
-                           "dhp", "--seed", "9", "--json"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+                           "dhp", "--seed", "9", "--json", "--report", str(tmp_path / "reports")],
+                          cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     data = json.loads(proc.stdout)["data"]
     e_max = data["metrics"]["e_max"]
     assert all(ours <= paper for ours, paper in zip(e_max, TABLE1["dhp"].e_max)), e_max
+    # Every comparison with Table 1 says the settings are not the article's, and which.
+    assert data["settings_changed"] == PROFILE_DHP_CHANGES
+    folder = Path(data["report_dir"])
+    assert json.loads((folder / "report.json").read_text())["settings_changed"] == PROFILE_DHP_CHANGES
+    assert "not the article's settings" in (folder / "indices.md").read_text().splitlines()[0]
+    run = next((tmp_path / "reports" / "runs").iterdir())           # the recorded run, read back
+    proc = subprocess.run([sys.executable, "-m", "daemon.cli", "report", str(run)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.rstrip().splitlines()[-1] == (
+        "settings not the article's (the shipped ones): dhp.gains.k_d = [1.0, 1.0, 1.0], dhp.n_neurons = 16, "
+        "dhp.learning_rate_actor = [0.05, 0.05, 0.05], dhp.learning_rate_critic = [0.05, 0.05, 0.05]")
+
+
+PROFILE_DHP_CHANGES = {"dhp.gains.k_d": [1.0, 1.0, 1.0], "dhp.n_neurons": 16,
+                       "dhp.learning_rate_actor": [0.05, 0.05, 0.05], "dhp.learning_rate_critic": [0.05, 0.05, 0.05]}
+
+
+def test_the_settings_that_are_not_the_articles_are_found_in_a_run_header(tmp_path: Path):
+    shipped_plain = to_plain(load_service_config(None).controllers)
+    profile_plain = to_plain(_profile_service().controllers)
+    assert differences_from_shipped(shipped_plain, "dhp") == {}
+    assert differences_from_shipped(profile_plain, "dhp") == PROFILE_DHP_CHANGES
+    assert differences_from_shipped(profile_plain, "pd") == {"pd.gains.k_d": [1.0, 1.0, 1.0]}
+    assert differences_from_shipped(profile_plain, "homing") == {}           # not a controller
+    header = {"controller": "dhp", "config": {"controllers": json.loads(json.dumps(profile_plain))}}
+    assert run_settings_changed(header) == PROFILE_DHP_CHANGES               # through JSON, as recorded
+    assert run_settings_changed({"controller": "dhp"}) == {}                # an old header: no snapshot
+    (tmp_path / "header.json").write_text(json.dumps(header))
+    assert settings_changed_of_result({"run_dir": str(tmp_path)}) == PROFILE_DHP_CHANGES   # run --wait's line
+    assert settings_changed_of_result({"run_dir": str(tmp_path / "gone")}) == {}   # unreadable: no line
+    assert settings_changed_of_result({"run_dir": None}) == {}
+
+
+def test_a_comparison_with_the_articles_settings_has_no_settings_line():
+    text = format_comparison(TABLE1["dhp"], "dhp")
+    assert "settings" not in text
+    assert format_comparison(TABLE1["dhp"], "dhp", settings_changed={"dhp.n_neurons": 16}).endswith(
+        "settings not the article's (the shipped ones): dhp.n_neurons = 16")
