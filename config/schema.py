@@ -136,12 +136,14 @@ def to_plain(obj: Any) -> Any:
 def plain_differences(ours: Any, reference: Any, prefix: str = "") -> dict[str, Any]:
     """Where plain tree ``ours`` (mappings, lists, scalars: :func:`to_plain`'s output) differs from
     ``reference``: ``{dotted key: ours' value}``, e.g. ``{"gains.k_d": [1.0, 1.0, 1.0]}``.  Mappings
-    are compared key by key (a key on one side only is a difference; one missing from ``ours`` is
-    shown as None); anything else, lists included, as a whole."""
+    are compared on the keys both hold (a key on one side only is a field added or removed since
+    one was written, e.g. an old run's header: not a setting that differs); anything else, lists
+    included, as a whole."""
     if isinstance(ours, Mapping) and isinstance(reference, Mapping):
         out: dict[str, Any] = {}
-        for k in list(ours) + [k for k in reference if k not in ours]:
-            out.update(plain_differences(ours.get(k), reference.get(k), _join(prefix, str(k))))
+        for k in ours:
+            if k in reference:
+                out.update(plain_differences(ours[k], reference[k], _join(prefix, str(k))))
         return out
     return {} if ours == reference else {prefix: ours}
 

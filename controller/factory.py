@@ -40,9 +40,10 @@ def differences_from_shipped(controllers: Mapping[str, Any], name: str) -> dict[
     :class:`ControllersConfig`, or a run header's ``config.controllers``.  Empty for an unknown
     ``name`` or one the mapping does not hold (an old header)."""
     shipped = to_plain(ControllersConfig())
-    if name not in shipped or not isinstance(controllers.get(name), Mapping):
+    if name not in shipped or not isinstance(controllers, Mapping) or not isinstance(controllers.get(name), Mapping):
         return {}
-    return {f"{name}.{key}": value for key, value in plain_differences(controllers[name], shipped[name]).items()}
+    ours = to_plain(controllers[name])        # tuples as lists, as the reference
+    return {f"{name}.{key}": value for key, value in plain_differences(ours, shipped[name]).items()}
 
 
 def make_controller(name: str, config: ControllersConfig, model: PlantParams, seed: int,

@@ -101,7 +101,13 @@ def format_comparison(ours: QualityIndices, controller: str, *, ours_from: str =
     return "\n".join(lines)
 
 
+#: The article's sample time h [s] (the period of the shipped deployments).
+ARTICLE_PERIOD_S = 0.01
+
+
 def settings_note(settings_changed: Mapping[str, Any]) -> str:
-    """``settings not the article's: dhp.n_neurons = 16, ...`` for a comparison with Table 1."""
+    """The line under a comparison with Table 1 that names the settings of ours that are not the
+    article's (``{"dhp.n_neurons": 16, "loop.period_s": 0.001}``)."""
     shown = ", ".join(f"{key} = {value}" for key, value in settings_changed.items())
-    return f"settings not the article's (the shipped ones): {shown}"
+    return (f"settings not the article's (the article's: the shipped controller files, h = {ARTICLE_PERIOD_S:g} s): "
+            f"{shown}")

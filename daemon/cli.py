@@ -20,7 +20,7 @@ import os
 import socket
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NoReturn, TextIO
@@ -238,9 +238,11 @@ class Ctl:
             return Outcome.of(reply)
         final = self.wait_final(self.wait_idle(reply_before=before), run_dir=(reply.data or {}).get("run_dir"))
         result = final.get("last_result") or {}
-        text = (cli_format.format_result(result, final.get("driver"),
-                                         settings_changed=settings_changed_of_result(result))
+        changed = settings_changed_of_result(result) if result else {}
+        text = (cli_format.format_result(result, final.get("driver"), settings_changed=changed)
                 if result else cli_format.format_status(final))
+        if result:
+            result = {**result, "settings_changed": changed}
         if result and not result.get("final"):
             tel = final.get("telemetry") or {}
             return Outcome(False, NOT_FINISHED, f"the run ended ({result.get('end_reason')}) but its result is not "
@@ -458,7 +460,7 @@ class Ctl:
         realism = bool(run.header.get("realism"))
         changed = run_settings_changed(run.header)
         text = format_comparison(indices, str(run.header.get("controller", "")),
-                                 ours_from=cli_format.ours_from(driver, offline=run.header.get("clock") == "simulated",
+                                 ours_from=cli_format.ours_from(driver, offline=_recorded_offline(run.header),
                                                                 realism=realism), settings_changed=changed)
         if run.result is None:
             note: str | None = ("unfinished: no result.json (still recording, or its daemon has not "
@@ -694,6 +696,13 @@ def _run_context(header: dict[str, Any]) -> Any:
                          settings_changed=run_settings_changed(header))
 
 
+def _recorded_offline(header: Mapping[str, Any]) -> bool:
+    """Whether a recorded run came from ``scorbotctl simulate`` (the simulated clock, no daemon):
+    its header's config snapshot then holds the ``simulate`` settings."""
+    config = header.get("config")
+    return isinstance(config, Mapping) and isinstance(config.get("simulate"), Mapping)
+
+
 def controllers_changed(controllers: Any, names: Sequence[str]) -> dict[str, Any]:
     """The settings of the controllers ``names`` (a ControllersConfig) that are not the article's."""
     from config.schema import to_plain
@@ -703,29 +712,36 @@ def controllers_changed(controllers: Any, names: Sequence[str]) -> dict[str, Any
     return {k: v for name in names for k, v in differences_from_shipped(plain, name).items()}
 
 
-def run_settings_changed(header: dict[str, Any]) -> dict[str, Any]:
-    """The recorded run's controller settings that are not the article's (from its header's
-    config snapshot; empty when the header has none)."""
+def run_settings_changed(header: Any) -> dict[str, Any]:
+    """The recorded run's settings that are not the article's: its controller's, from the header's
+    config snapshot, and its period when not h = 0.01 s.  Empty for what a header does not hold
+    (an old run, a damaged file: any shape is taken)."""
     from controller.factory import differences_from_shipped
+    from controller.indices import ARTICLE_PERIOD_S
 
-    controllers = (header.get("config") or {}).get("controllers")
-    if not isinstance(controllers, dict):
+    if not isinstance(header, Mapping):
         return {}
-    return differences_from_shipped(controllers, str(header.get("controller", "")))
+    config = header.get("config")
+    controllers = config.get("controllers") if isinstance(config, Mapping) else None
+    changed = differences_from_shipped(controllers, str(header.get("controller"))) if controllers else {}
+    period = header.get("period_s")
+    if isinstance(period, (int, float)) and not isinstance(period, bool) and abs(period - ARTICLE_PERIOD_S) > 1e-12:
+        changed["loop.period_s"] = period
+    return changed
 
 
-def settings_changed_of_result(result: dict[str, Any]) -> dict[str, Any]:
+def settings_changed_of_result(result: Mapping[str, Any]) -> dict[str, Any]:
     """As :func:`run_settings_changed` for a daemon's result, read from its run directory's
-    header.json; empty when there is none or this client cannot read it (another machine, no
-    permission): the note is then left out, the result itself is unaffected."""
-    from daemon.telemetry import TelemetryError, read_json
+    header.json.  Empty when there is none or this client cannot read it (another machine, no
+    permission, a damaged file): the note is then left out, and the result is never affected."""
+    from daemon.telemetry import read_json
 
     run_dir = result.get("run_dir")
-    if not run_dir:
+    if not isinstance(run_dir, str) or not run_dir:
         return {}
     try:
         return run_settings_changed(read_json(Path(run_dir) / "header.json"))
-    except (OSError, TelemetryError, ValueError):
+    except Exception:   # noqa: BLE001 - a note: whatever the file holds, the run's report stands
         return {}
 
 

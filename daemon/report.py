@@ -25,6 +25,7 @@ import pickle
 import subprocess
 import sys
 from collections.abc import Callable, Mapping, Sequence
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
@@ -155,7 +156,8 @@ def write_report(out_dir: Path, runs: Mapping[str, RunData], *, geometry: Geomet
     written = _draw_all(out_dir, jobs, workers)
     table_title = _label(title, "quality indices", context.describe(all_seeds=True))
     written.append(write_indices_csv(out_dir / "indices.csv", summaries))
-    written.append(write_indices_json(out_dir / "indices.json", summaries, title=title))
+    written.append(write_indices_json(out_dir / "indices.json", summaries, title=title,
+                                      settings_changed=context.settings_changed))
     notes = (settings_note(context.settings_changed),) if context.settings_changed else ()
     written.append(write_indices_markdown(out_dir / "indices.md", summaries, title=table_title, notes=notes))
     return written
@@ -175,10 +177,11 @@ def _figure_jobs(runs: Mapping[str, RunData], summaries: Mapping[str, IndexSumma
     """Every figure of the report, in the order of the files (each run validated here);
     ``summaries``: the indices of Figs. 15-16."""
     jobs: list[FigureJob] = []
-    run_context = context.describe()
     for name in ordered(list(runs)):
         rec = trajectory_records(name, runs[name].data)
-        label = _label(title, name.upper(), run_context)
+        # Figs. 8-11 show one controller: its own settings and the loop's mark them, not another's.
+        mine = {k: v for k, v in context.settings_changed.items() if k.split(".", 1)[0] in (name, "loop")}
+        label = _label(title, name.upper(), dataclasses.replace(context, settings_changed=mine).describe())
         jobs += [(f"{name}-fig08a-path.png", _fig_path, (rec, geometry, label)),
                  (f"{name}-fig08b-operational-errors.png", _fig_operational_errors, (rec, geometry, label)),
                  (f"{name}-fig09-control.png", _fig_control, (rec, label)),

@@ -187,8 +187,7 @@ def publish_report(root: Path, name: str, runs: Mapping[str, Any], *, geometry: 
         folder.rmdir()
         raise
     indices = seed_indices if seed_indices is not None else {n: r.indices for n, r in runs.items()}
-    if ctx.settings_changed:
-        extra = {**(extra or {}), "settings_changed": dict(ctx.settings_changed)}
+    extra = {**(extra or {}), "settings_changed": dict(ctx.settings_changed)}   # {}: the article's settings
     files.append(write_manifest(folder, title=title, command=command, files=files, indices=indices,
                                 context=ctx.describe(all_seeds=True), extra=extra))
     files.append(write_index_html(root))

@@ -112,12 +112,14 @@ def _cell(value: Any) -> str:
 
 
 def write_indices_json(path: Path, indices: Mapping[str, QualityIndices | IndexSummary], *,
-                       title: str = "") -> Path:
-    """``{"title", "units", "controllers": {name: {"ours", "min", "max", "seeds": {seed: {...}},
-    "table1": {...} or null}}}``; "ours" is the median over the seeds."""
+                       title: str = "", settings_changed: Mapping[str, Any] | None = None) -> Path:
+    """``{"title", "units", "settings_changed", "controllers": {name: {"ours", "min", "max",
+    "seeds": {seed: {...}}, "table1": {...} or null}}}``; "ours" is the median over the seeds;
+    "settings_changed" the settings that are not the article's ({} when all are)."""
     doc = {
         "title": title,
         "units": dict(INDEX_UNITS),
+        "settings_changed": dict(settings_changed or {}),
         "controllers": {name: {"ours": s.median().as_dict(), "min": s.minimum().as_dict(),
                                "max": s.maximum().as_dict(),
                                "seeds": {str(seed): qi.as_dict() for seed, qi in zip(s.seeds, s.per_seed)},

@@ -194,8 +194,8 @@ def test_plain_differences_names_each_changed_leaf_by_its_dotted_key():
     reference = {"gains": {"k_d": [1.2, 1.2, 1.2], "lambda_": [1.0, 1.0, 1.0]}, "n": 8, "draw": "uniform"}
     assert plain_differences(reference, reference) == {}
     ours = {"gains": {"k_d": [1.0, 1.2, 1.2], "lambda_": [1.0, 1.0, 1.0]}, "n": 16, "extra": True}
-    assert plain_differences(ours, reference) == {"gains.k_d": [1.0, 1.2, 1.2], "n": 16, "extra": True,
-                                                  "draw": None}
+    # "extra" and "draw" are on one side only: a field added or removed since (an old header)
+    assert plain_differences(ours, reference) == {"gains.k_d": [1.0, 1.2, 1.2], "n": 16}
     assert plain_differences({"gains": 3}, {"gains": {"k_d": 1}}) == {"gains": 3}   # a mapping replaced whole
     assert plain_differences(2, 2.0) == {}     # what JSON reads back equals what was written
 

@@ -119,8 +119,10 @@ def test_a_deployment_naming_the_profile_files_runs_it_through_scorbotctl_simula
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.rstrip().splitlines()[-1] == (
-        "settings not the article's (the shipped ones): dhp.gains.k_d = [1.0, 1.0, 1.0], dhp.n_neurons = 16, "
+        "settings not the article's (the article's: the shipped controller files, h = 0.01 s): "
+        "dhp.gains.k_d = [1.0, 1.0, 1.0], dhp.n_neurons = 16, "
         "dhp.learning_rate_actor = [0.05, 0.05, 0.05], dhp.learning_rate_critic = [0.05, 0.05, 0.05]")
+    assert json.loads((folder / "indices.json").read_text())["settings_changed"] == PROFILE_DHP_CHANGES
 
 
 PROFILE_DHP_CHANGES = {"dhp.gains.k_d": [1.0, 1.0, 1.0], "dhp.n_neurons": 16,
@@ -141,10 +143,52 @@ def test_the_settings_that_are_not_the_articles_are_found_in_a_run_header(tmp_pa
     assert settings_changed_of_result({"run_dir": str(tmp_path)}) == PROFILE_DHP_CHANGES   # run --wait's line
     assert settings_changed_of_result({"run_dir": str(tmp_path / "gone")}) == {}   # unreadable: no line
     assert settings_changed_of_result({"run_dir": None}) == {}
+    # A 1 kHz daemon run: its period is not the article's h either (the header's own period_s).
+    assert run_settings_changed({**header, "period_s": 0.001}) == {**PROFILE_DHP_CHANGES, "loop.period_s": 0.001}
+
+
+@pytest.mark.parametrize("header", [
+    {"controller": "dhp", "config": ["not", "a", "mapping"]},
+    {"controller": "dhp", "config": {"controllers": ["dhp"]}},
+    {"controller": ["dhp"], "config": {"controllers": {"dhp": 3}}},
+    {"controller": "dhp", "period_s": "0.01", "config": None},
+    ["a", "list"],
+])
+def test_a_damaged_or_old_header_gives_no_settings_line(header, tmp_path: Path):
+    assert run_settings_changed(header) == {}
+    (tmp_path / "header.json").write_text(json.dumps(header))
+    assert settings_changed_of_result({"run_dir": str(tmp_path)}) == {}
+    (tmp_path / "header.json").write_text("[" * 100_000)         # a JSON parser's recursion limit
+    assert settings_changed_of_result({"run_dir": str(tmp_path)}) == {}
+    assert settings_changed_of_result({"run_dir": 123}) == {}
+
+
+def test_a_field_added_since_a_run_was_recorded_is_no_difference():
+    """An old header lacks the fields added since (input_weight_draw came after some runs): the
+    run used the default then, so the note must not call it changed."""
+    plain = json.loads(json.dumps(to_plain(load_service_config(None).controllers)))
+    del plain["dhp"]["input_weight_draw"]
+    assert run_settings_changed({"controller": "dhp", "period_s": 0.01, "config": {"controllers": plain}}) == {}
+
+
+@pytest.mark.slow
+def test_only_a_controllers_own_settings_mark_its_figures(service, trajectory):
+    from daemon.report import ReportContext, _figure_jobs
+    from daemon.report_tables import summaries_of
+
+    context = ReportContext(seeds=(0,), settings_changed={"dhp.n_neurons": 16})
+    runs = {name: run_scenario(trajectory, name, arm=service.arm, controllers=service.controllers, seed=0)
+            for name in ("pd", "dhp")}
+    summaries = summaries_of({n: r.indices for n, r in runs.items()})
+    labels = {job[0]: job[2][-1] for job in _figure_jobs(runs, summaries,
+                                                          geometry=service.arm.geometry, title="t", context=context)}
+    assert "not the article's settings" in labels["dhp-fig10-errors.png"]
+    assert "not the article's settings" not in labels["pd-fig10-errors.png"]
+    assert "not the article's settings" in labels["fig15-joint-errors.png"]    # both controllers' figure
 
 
 def test_a_comparison_with_the_articles_settings_has_no_settings_line():
     text = format_comparison(TABLE1["dhp"], "dhp")
     assert "settings" not in text
     assert format_comparison(TABLE1["dhp"], "dhp", settings_changed={"dhp.n_neurons": 16}).endswith(
-        "settings not the article's (the shipped ones): dhp.n_neurons = 16")
+        "settings not the article's (the article's: the shipped controller files, h = 0.01 s): dhp.n_neurons = 16")
