@@ -69,8 +69,7 @@ def controllers_with(overrides: list[str], profile: str | None = None) -> Any:
             value and what is allowed).
     """
     from config.loader import Override, load_service_config, parse_set_option
-    from config.schema import ConfigError, build, merge, to_plain
-    from controller.factory import ControllersConfig
+    from config.schema import ConfigError
 
     files: list[Override] = []
     if profile is not None:
@@ -87,14 +86,11 @@ def controllers_with(overrides: list[str], profile: str | None = None) -> Any:
             raise ConfigError("command line", "--profile", profile,
                               f"a folder holding one or more of {', '.join(f'{n}.yaml' for n in PROFILE_CONTROLLERS)} "
                               f"(looked in {folder})")
-    plain = to_plain(load_service_config(None, overrides=files).controllers)
-    for item in overrides:
-        override = parse_set_option(item)
-        nested: Any = override.value
-        for part in reversed(override.key.split(".")):
-            nested = {part: nested}
-        plain = merge(plain, nested)      # an unknown key at any depth is then named by build()
-    return build(ControllersConfig, plain, source="--set")
+    # dhp.n_neurons=16 is the deployment's controller_override.dhp.n_neurons: the loader merges it
+    # over the controller's file and names an unknown key or a bad value at any depth.
+    settings = [parse_set_option(item) for item in overrides]
+    return load_service_config(None, overrides=files + [
+        Override(f"controller_override.{ov.key}", ov.value, f"plant_seeds --set {ov.key}") for ov in settings]).controllers
 
 
 def one_run(job: tuple[str, str, int, Any]) -> dict[str, Any]:

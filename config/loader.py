@@ -246,7 +246,10 @@ def _build_all(tree: Mapping[str, Any], source: str, origin_of: Mapping[str, str
         return _build_tree(tree, source)
     except ConfigError as exc:
         for key, origin in origin_of.items():  # name the variable or option that brought the value
-            if exc.source == source and (exc.key == key or exc.key.startswith((key + ".", key + "["))):
+            # ... the value itself or one inside it, or the mapping it created (a.b.c=1 where a.b
+            # is not a key: the error is on a.b)
+            if exc.source == source and (exc.key == key or exc.key.startswith((key + ".", key + "["))
+                                         or key.startswith(exc.key + ".")):
                 raise ConfigError(origin, exc.key, exc.value, exc.allowed) from exc
         raise
 

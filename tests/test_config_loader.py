@@ -226,6 +226,13 @@ def test_controller_override_merges_over_the_controllers_file_and_names_the_entr
         load_service_config(write_entry(tmp_path), [parse_set_option("controller_override.dhp.gamma=7")], env={})
     assert info.value.source == "command line --set controller_override.dhp.gamma"
     assert info.value.key == "controller_override.dhp.gamma"
+    # An option that creates a mapping under an unknown key: the error is on that key, and it
+    # still names the option, not the entry file.
+    for option, key in (("controller_override.dhp.gains.nope.x=1", "controller_override.dhp.gains.nope"),
+                        ("loop.nope.x=1", "loop.nope")):
+        with pytest.raises(ConfigError) as info:
+            load_service_config(write_entry(tmp_path), [parse_set_option(option)], env={})
+        assert info.value.source == f"command line --set {option.split('=')[0]}" and info.value.key == key, info.value
 
 
 def test_only_regular_files_below_the_cap_are_read(tmp_path: Path) -> None:
