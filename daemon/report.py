@@ -19,13 +19,13 @@ state or display is involved.  Legends sit outside the axes (constrained layout)
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import pickle
 import subprocess
 import sys
 from collections.abc import Callable, Mapping, Sequence
-import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol

@@ -9,7 +9,6 @@ user's path to the profile (a deployment that names its files).
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 import subprocess
 import sys
@@ -20,7 +19,7 @@ import yaml
 
 from config.files import read_yaml, shipped
 from config.loader import Override, load_service_config
-from config.schema import build, to_plain
+from config.schema import build, plain_differences, to_plain
 from controller.dhp import DHPConfig
 from controller.hold import HoldConfig
 from controller.factory import differences_from_shipped
@@ -40,16 +39,9 @@ def _profile_service():
                                       for name in ("pd", "mnn", "dhp")])
 
 
-def _changed(a, b, prefix: str = "") -> set[str]:
+def _changed(a, b) -> set[str]:
     """The dotted names of the fields in which dataclasses ``a`` and ``b`` differ."""
-    out: set[str] = set()
-    for f in dataclasses.fields(a):
-        x, y = getattr(a, f.name), getattr(b, f.name)
-        if dataclasses.is_dataclass(x):
-            out |= _changed(x, y, f"{prefix}{f.name}.")
-        elif x != y:
-            out.add(prefix + f.name)
-    return out
+    return set(plain_differences(to_plain(a), to_plain(b)))
 
 
 @pytest.mark.parametrize("name", CONFIGS)
