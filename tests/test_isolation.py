@@ -97,9 +97,13 @@ def d_status_state(d: Daemon) -> str:
     return got[0]
 
 
-@pytest.fixture(scope="module")
-def daemon(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Daemon]:
-    d = Daemon(tmp_path_factory.mktemp("iso"))
+@pytest.fixture
+def daemon(tmp_path: Path) -> Iterator[Daemon]:
+    """A daemon per test, its arm at the park pose.  One shared by the module once failed CI: each
+    test ends in ESTOP, the unpowered simulated arm sags meanwhile, and after the hogs' test (3 s in
+    ESTOP on a slow day) joint 2 had fallen past its soft limit, so every start of the next test
+    faulted (soft_limit, still moving outward) and its setup gave up."""
+    d = Daemon(tmp_path)
     yield d
     d.stop()
 
